@@ -1,0 +1,213 @@
+//! The daemon's typed configuration (`rt_config/*.toml`).
+//!
+//! Every key has its default here and nowhere else; unknown keys are rejected, and values are
+//! validated at load, so a typo or an impossible deadline fails before the robot moves. Errors
+//! name the key and the reason.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// What the loop does when a tick's command is ready only after the frame's deadline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum OverrunPolicy {
+    /// Drop the late command; the robot keeps its last one (it counts the step as missing).
+    Skip,
+    /// Publish the previous command again for this frame, flagged `HOLD`.
+    Hold,
+    /// Publish a zero-motion command and latch the stop until the next task.
+    SafeStop,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LoopConfig {
+    /// Nominal control period (the camera's frame interval), ms.
+    pub period_ms: f64,
+    /// Budget from a frame's capture to its command being published, ms; <= period.
+    pub deadline_ms: f64,
+    pub overrun: OverrunPolicy,
+    /// A frame older than this when it is received is stale: counted and not acted on, ms.
+    pub max_frame_age_ms: f64,
+    /// Sleep between checks for a new frame, us. Bounds the added latency.
+    pub poll_us: u64,
+    /// Interval of the controller's status heartbeat, ms.
+    pub heartbeat_ms: f64,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        Self {
+            period_ms: 40.0,
+            deadline_ms: 30.0,
+            overrun: OverrunPolicy::Hold,
+            max_frame_age_ms: 40.0,
+            poll_us: 100,
+            heartbeat_ms: 200.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RtConfig {
+    /// Lock all current and future pages in RAM (no page faults on the tick).
+    pub mlockall: bool,
+    /// SCHED_FIFO priority 1..=99 for the control thread; 0 keeps the default scheduler.
+    pub priority: i32,
+    /// CPU to pin the control thread to; -1 leaves it unpinned.
+    pub cpu: i32,
+}
+
+impl Default for RtConfig {
+    fn default() -> Self {
+        Self { mlockall: true, priority: 80, cpu: 1 }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// ONNX policy file (relative paths are relative to the working directory).
+    pub path: PathBuf,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IpcConfig {
+    /// Service-name prefix shared with the robot process.
+    pub prefix: String,
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        Self { prefix: "geeco".into() }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TelemetryConfig {
+    /// Capacity of the queue from the control thread to the logger thread (events).
+    pub queue: usize,
+    /// Where the latency report is written on shutdown.
+    pub report: PathBuf,
+}
+
+impl Default for TelemetryConfig {
+    fn default() -> Self {
+        Self { queue: 1024, report: PathBuf::from("geeco_latency.json") }
+    }
+}
+
+/// The whole daemon configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    #[serde(default, rename = "loop")]
+    pub control: LoopConfig,
+    #[serde(default)]
+    pub rt: RtConfig,
+    pub model: ModelConfig,
+    #[serde(default)]
+    pub ipc: IpcConfig,
+    #[serde(default)]
+    pub telemetry: TelemetryConfig,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config {path}: {reason}")]
+    Read { path: String, reason: String },
+    #[error("config {path}: {reason}")]
+    Syntax { path: String, reason: String },
+    #[error("config {path}: key '{key}': {reason}")]
+    Invalid { path: String, key: &'static str, reason: String },
+}
+
+impl Config {
+    /// Reads, parses and validates a TOML file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ConfigError::Read { path: p.clone(), reason: e.to_string() })?;
+        Self::parse(&text, &p)
+    }
+
+    /// Parses and validates TOML text; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: Config = toml::from_str(text)
+            .map_err(|e| ConfigError::Syntax { path: origin.into(), reason: e.to_string().trim_end().into() })?;
+        cfg.validate(origin)?;
+        Ok(cfg)
+    }
+
+    /// Checks the values that the types alone cannot.
+    pub fn validate(&self, origin: &str) -> Result<(), ConfigError> {
+        let bad = |key: &'static str, reason: String| ConfigError::Invalid { path: origin.into(), key, reason };
+        let l = &self.control;
+        if !(l.period_ms.is_finite() && l.period_ms > 0.0) {
+            return Err(bad("loop.period_ms", format!("must be > 0, got {}", l.period_ms)));
+        }
+        if !(l.deadline_ms.is_finite() && l.deadline_ms > 0.0) {
+            return Err(bad("loop.deadline_ms", format!("must be > 0, got {}", l.deadline_ms)));
+        }
+        if l.deadline_ms > l.period_ms {
+            return Err(bad(
+                "loop.deadline_ms",
+                format!("must be <= loop.period_ms ({}), got {}", l.period_ms, l.deadline_ms),
+            ));
+        }
+        if !(l.max_frame_age_ms.is_finite() && l.max_frame_age_ms > 0.0) {
+            return Err(bad("loop.max_frame_age_ms", format!("must be > 0, got {}", l.max_frame_age_ms)));
+        }
+        if l.poll_us == 0 || l.poll_us as f64 > l.period_ms * 1000.0 / 4.0 {
+            return Err(bad(
+                "loop.poll_us",
+                format!("must be in 1..={} (a quarter period), got {}", (l.period_ms * 250.0) as u64, l.poll_us),
+            ));
+        }
+        if !(l.heartbeat_ms.is_finite() && l.heartbeat_ms > 0.0) {
+            return Err(bad("loop.heartbeat_ms", format!("must be > 0, got {}", l.heartbeat_ms)));
+        }
+        if !(0..=99).contains(&self.rt.priority) {
+            return Err(bad("rt.priority", format!("must be 0 (off) or 1..=99, got {}", self.rt.priority)));
+        }
+        // SAFETY: sysconf has no preconditions.
+        let cpus = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_CONF) }.max(1) as i32;
+        if self.rt.cpu < -1 || self.rt.cpu >= cpus {
+            return Err(bad(
+                "rt.cpu",
+                format!("must be -1 (unpinned) or 0..={} on this machine, got {}", cpus - 1, self.rt.cpu),
+            ));
+        }
+        if !self.model.path.is_file() {
+            return Err(bad("model.path", format!("no model file at {}", self.model.path.display())));
+        }
+        if self.ipc.prefix.is_empty() || self.ipc.prefix.len() > 64 || self.ipc.prefix.contains(char::is_whitespace) {
+            return Err(bad("ipc.prefix", format!("must be 1..=64 characters without spaces, got '{}'", self.ipc.prefix)));
+        }
+        if self.telemetry.queue < 16 {
+            return Err(bad("telemetry.queue", format!("must be >= 16, got {}", self.telemetry.queue)));
+        }
+        Ok(())
+    }
+
+    /// The effective configuration as TOML (defaults filled in).
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("a Config always serialises")
+    }
+
+    pub fn period_ns(&self) -> u64 {
+        (self.control.period_ms * 1e6) as u64
+    }
+
+    pub fn deadline_ns(&self) -> u64 {
+        (self.control.deadline_ms * 1e6) as u64
+    }
+
+    pub fn max_frame_age_ns(&self) -> u64 {
+        (self.control.max_frame_age_ms * 1e6) as u64
+    }
+}

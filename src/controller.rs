@@ -1,0 +1,182 @@
+//! The controller's tick, without any I/O: validate a frame, update the window, build the
+//! network inputs, run the policy, encode the command.
+//!
+//! [`Controller::new`] is the setup half (allocates every buffer); the methods below are the
+//! real-time half and do not allocate (the policy's tract call aside, see `policy.rs`). The
+//! daemon (`daemon.rs`) wraps this with the bus, the deadline monitor and telemetry; tests and
+//! benchmarks drive it directly.
+
+use crate::buffer::FrameRing;
+use crate::dynimg;
+use crate::msg::{cmd_flags, Command, Gripper, Observation, Rejection, SeqTracker, Task};
+use crate::policy::{InferError, Input, Policy, PolicyOutput};
+use crate::K;
+
+/// What the tick needs to know about an accepted frame once the sample is released.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FrameInfo {
+    pub seq: u64,
+    pub episode: u64,
+    pub step: u32,
+    pub capture_ns: u64,
+    pub receive_ns: u64,
+}
+
+/// The per-task state and the buffers of one policy.
+pub struct Controller {
+    policy: Policy,
+    res: u16,
+    ring: FrameRing<K>,
+    /// Target image I_T in CHW f32, converted once per task.
+    target: Box<[f32]>,
+    /// Rank-pooling weights for the K-frame window.
+    weights: [f32; K],
+    /// Active episode, if a task was accepted.
+    episode: Option<u64>,
+    frames_seq: SeqTracker,
+    tasks_seq: SeqTracker,
+    last_output: Option<PolicyOutput>,
+}
+
+impl Controller {
+    pub fn new(policy: Policy) -> Self {
+        let res = policy.res();
+        let w = dynimg::weights(K);
+        Self {
+            res: res as u16,
+            ring: FrameRing::new(res),
+            target: vec![0.0; 3 * res * res].into_boxed_slice(),
+            weights: core::array::from_fn(|i| w[i]),
+            episode: None,
+            frames_seq: SeqTracker::default(),
+            tasks_seq: SeqTracker::default(),
+            last_output: None,
+            policy,
+        }
+    }
+
+    pub fn policy(&self) -> &Policy {
+        &self.policy
+    }
+
+    pub fn res(&self) -> u16 {
+        self.res
+    }
+
+    pub fn episode(&self) -> Option<u64> {
+        self.episode
+    }
+
+    /// Frames the robot published that never arrived (overwritten in a full queue).
+    pub fn frame_gaps(&self) -> u64 {
+        self.frames_seq.gaps
+    }
+
+    /// Starts a task: checks it, converts the target image, clears the window and the LSTM.
+    pub fn start_task(&mut self, task: &Task) -> Result<(), Rejection> {
+        task.validate(self.res)?;
+        self.tasks_seq.accept(task.header.seq)?;
+        dynimg::rgb_to_chw(task.target_pixels(), self.res as usize, &mut self.target);
+        self.ring.clear();
+        self.policy.reset();
+        self.frames_seq.reset();
+        self.last_output = None;
+        self.episode = Some(task.episode);
+        Ok(())
+    }
+
+    /// Ends the active task (the robot reported the episode finished).
+    pub fn end_task(&mut self) {
+        self.episode = None;
+    }
+
+    /// Checks a frame and adds it to the window. A rejected frame changes nothing.
+    pub fn accept(&mut self, obs: &Observation, receive_ns: u64) -> Result<FrameInfo, Rejection> {
+        obs.validate(self.res)?;
+        let expected = self.episode.ok_or(Rejection::NoTask)?;
+        if obs.episode != expected {
+            return Err(Rejection::WrongEpisode { found: obs.episode, expected });
+        }
+        self.frames_seq.accept(obs.header.seq)?;
+        self.ring.push(obs.pixels(), &obs.joints);
+        Ok(FrameInfo {
+            seq: obs.header.seq,
+            episode: obs.episode,
+            step: obs.step,
+            capture_ns: obs.capture_ns,
+            receive_ns,
+        })
+    }
+
+    /// Writes the network inputs for the current window into the policy's input tensors.
+    pub fn preprocess(&mut self) {
+        let frames = self.ring.frames_in_order();
+        let newest = frames[K - 1];
+        if let Some(obs) = self.policy.input_mut(Input::Obs) {
+            obs.copy_from_slice(newest);
+        }
+        if let Some(d) = self.policy.input_mut(Input::Dyn) {
+            dynimg::dynamic_image(&frames, &self.weights, d);
+        }
+        if let Some(d) = self.policy.input_mut(Input::Diff) {
+            dynimg::goal_difference(newest, &self.target, d);
+        }
+        if let Some(j) = self.policy.input_mut(Input::Joints) {
+            j.copy_from_slice(self.ring.newest_joints());
+        }
+        if let Some(all) = self.policy.input_mut(Input::Frames) {
+            for (dst, src) in all.chunks_exact_mut(newest.len()).zip(frames) {
+                dst.copy_from_slice(src);
+            }
+        }
+        if let Some(t) = self.policy.input_mut(Input::Target) {
+            t.copy_from_slice(&self.target);
+        }
+        if let Some(js) = self.policy.input_mut(Input::JointsSeq) {
+            for (i, dst) in js.chunks_exact_mut(crate::msg::N_JOINTS).enumerate() {
+                dst.copy_from_slice(self.ring.joints(i));
+            }
+        }
+    }
+
+    /// Runs the policy on the prepared inputs.
+    pub fn infer(&mut self) -> Result<PolicyOutput, InferError> {
+        let out = self.policy.step()?;
+        self.last_output = Some(out);
+        Ok(out)
+    }
+
+    /// The last successful output of this task, for the `hold` overrun policy.
+    pub fn last_output(&self) -> Option<PolicyOutput> {
+        self.last_output
+    }
+}
+
+/// Fills a command answering `frame` (the header is stamped by the publisher).
+pub fn encode(cmd: &mut Command, frame: &FrameInfo, out: &PolicyOutput, flags: u32, compute_ns: u64) {
+    cmd.episode = frame.episode;
+    cmd.answers_seq = frame.seq;
+    cmd.obs_capture_ns = frame.capture_ns;
+    cmd.obs_receive_ns = frame.receive_ns;
+    cmd.step = frame.step;
+    cmd.flags = flags;
+    cmd.dee = out.dee;
+    cmd.gripper = out.gripper as i32;
+    cmd.aux_ee = out.aux_ee;
+    cmd.aux_obj = out.aux_obj;
+    cmd.compute_ns = compute_ns;
+}
+
+/// Zero motion that keeps the gripper as it was (a no-op would release a grasped object).
+pub fn stop_output(last: Option<PolicyOutput>) -> PolicyOutput {
+    PolicyOutput {
+        dee: [0.0; 3],
+        gripper: last.map_or(Gripper::NoOp, |o| o.gripper),
+        grip_logits: [0.0; 3],
+        aux_ee: last.map_or([0.0; 3], |o| o.aux_ee),
+        aux_obj: last.map_or([0.0; 3], |o| o.aux_obj),
+    }
+}
+
+/// Flags of a stop command.
+pub const STOP_FLAGS: u32 = cmd_flags::SAFE_STOP;

@@ -1,0 +1,385 @@
+//! The control daemon: the bus, the frame-driven 25 Hz loop, overrun handling, heartbeat and
+//! the latency report.
+//!
+//! Setup happens in [`Daemon::new`] (load the model, build the plan and buffers, open ports,
+//! lock memory, raise priority); [`Daemon::run`] is the loop. The loop is released by frame
+//! arrival (see `deadline.rs` for why): it polls the bus every `loop.poll_us`, takes every
+//! queued frame into the window, and acts on the newest one. Each frame's deadline is its
+//! capture time plus `loop.deadline_ms`.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use serde::Serialize;
+
+use crate::clock::mono_ns;
+use crate::config::{Config, OverrunPolicy};
+use crate::controller::{encode, stop_output, Controller, FrameInfo, STOP_FLAGS};
+use crate::deadline::{DeadlineStats, Summary, TickTiming};
+use crate::ipc::{Bus, ControllerPorts, IpcError, ServiceNames};
+use crate::msg::{cmd_flags, controller_state, episode_state, Rejection};
+use crate::policy::{ModelError, ModelMeta, Policy, PolicyOutput};
+use crate::rt::{self, Granted};
+use crate::telemetry::{spawn_logger, Event, Telemetry};
+
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonError {
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    #[error("cannot write the latency report {path}: {reason}")]
+    Report { path: String, reason: String },
+}
+
+/// Counters of everything that did not become a normal command.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Counters {
+    /// Frames rejected, by reason (`msg::Rejection::name`).
+    pub rejected_frames: std::collections::BTreeMap<&'static str, u64>,
+    pub rejected_tasks: u64,
+    /// Valid frames that a newer frame replaced before the loop got to them.
+    pub superseded_frames: u64,
+    /// Frames the robot sent that never arrived (sequence gaps).
+    pub lost_frames: u64,
+    pub infer_errors: u64,
+    pub publish_errors: u64,
+    pub held_commands: u64,
+    pub skipped_commands: u64,
+    pub safe_stops: u64,
+    pub telemetry_dropped: u64,
+    pub episodes: u64,
+}
+
+/// The JSON latency report written on shutdown (`telemetry.report`).
+#[derive(Debug, Clone, Serialize)]
+pub struct LatencyReport {
+    pub model: ModelMeta,
+    pub config: Config,
+    pub granted: Granted,
+    pub ticks: u64,
+    pub deadline_misses: u64,
+    pub stale_frames: u64,
+    pub counters: Counters,
+    /// Frame capture to command publish, ms.
+    pub latency_ms: Summary,
+    pub compute_ms: Summary,
+    pub preprocess_ms: Summary,
+    pub inference_ms: Summary,
+    pub publish_ms: Summary,
+    pub release_jitter_ms: Summary,
+    /// Non-empty 10 us buckets of `latency_ms`: (lower edge ms, count).
+    pub latency_histogram: Vec<(f64, u64)>,
+}
+
+/// Fixed-size rejection counters for the tick; turned into a map only for the report.
+struct RejectionCounts([u64; Rejection::COUNT]);
+
+impl RejectionCounts {
+    fn add(&mut self, r: Rejection) {
+        self.0[r.index()] += 1;
+    }
+
+    fn total(&self) -> u64 {
+        self.0.iter().sum()
+    }
+
+    fn to_map(&self) -> std::collections::BTreeMap<&'static str, u64> {
+        Rejection::NAMES.iter().zip(self.0).filter(|(_, n)| *n > 0).map(|(k, n)| (*k, n)).collect()
+    }
+}
+
+pub struct Daemon {
+    cfg: Config,
+    bus: Bus,
+    ports: ControllerPorts,
+    ctl: Controller,
+    stats: DeadlineStats,
+    telemetry: Telemetry,
+    logger: Option<std::thread::JoinHandle<()>>,
+    granted: Granted,
+    rejected: RejectionCounts,
+    counters: Counters,
+    state: u32,
+    last_frame: Option<FrameInfo>,
+    last_heartbeat_ns: u64,
+    warned_silence: bool,
+}
+
+impl Daemon {
+    /// Setup: everything that allocates or may fail happens here, before the first tick.
+    pub fn new(cfg: Config, node_name: &str) -> Result<Self, DaemonError> {
+        let policy = Policy::load(&cfg.model.path)?;
+        let meta = policy.meta().clone();
+        log::info!(
+            "model {}: {} at {} px, K = {}, hidden {}, trained {} steps on {}",
+            meta.path, meta.variant, meta.res, meta.k, meta.hidden, meta.train_steps, meta.dataset
+        );
+        let ctl = Controller::new(policy);
+        let bus = Bus::new(node_name)?;
+        let ports = bus.controller_ports(&ServiceNames::new(&cfg.ipc.prefix))?;
+        let (telemetry, logger) = spawn_logger(cfg.telemetry.queue);
+        let granted = rt::apply(&cfg.rt);
+        Ok(Self {
+            bus,
+            ports,
+            ctl,
+            stats: DeadlineStats::new(),
+            telemetry,
+            logger: Some(logger),
+            granted,
+            rejected: RejectionCounts([0; Rejection::COUNT]),
+            counters: Counters::default(),
+            state: controller_state::IDLE,
+            last_frame: None,
+            last_heartbeat_ns: 0,
+            warned_silence: false,
+            cfg,
+        })
+    }
+
+    /// Runs until SIGINT / SIGTERM, then stops the arm and writes the report.
+    pub fn run(mut self) -> Result<LatencyReport, DaemonError> {
+        let poll = Duration::from_micros(self.cfg.control.poll_us);
+        self.heartbeat();
+        while self.bus.wait(poll) {
+            self.poll_once();
+        }
+        self.shutdown()
+    }
+
+    /// One pass of the loop: tasks, episode status, frames, heartbeat.
+    fn poll_once(&mut self) {
+        while let Some(task) = self.ports.tasks.receive() {
+            match self.ctl.start_task(&task) {
+                Ok(()) => {
+                    self.telemetry.push(Event::TaskStarted {
+                        episode: task.episode,
+                        scenario: task.scenario,
+                        seed: task.seed,
+                    });
+                    self.stats.episode_boundary();
+                    self.counters.episodes += 1;
+                    self.state = controller_state::RUNNING;
+                    self.last_frame = None;
+                    self.warned_silence = false;
+                    self.heartbeat();
+                }
+                Err(reason) => {
+                    self.counters.rejected_tasks += 1;
+                    self.telemetry.push(Event::TaskRejected { reason });
+                }
+            }
+        }
+        while let Some(status) = self.ports.episode_status.receive() {
+            let ends = status.state == episode_state::FINISHED || status.state == episode_state::ABORTED;
+            if ends && Some(status.episode) == self.ctl.episode() {
+                self.ctl.end_task();
+                self.state = controller_state::IDLE;
+                self.heartbeat();
+            }
+        }
+
+        // Take every queued frame into the window; act on the newest valid one.
+        let mut newest: Option<FrameInfo> = None;
+        while let Some(obs) = self.ports.observations.receive() {
+            let now = mono_ns();
+            match self.ctl.accept(&obs, now) {
+                Ok(info) => {
+                    if newest.replace(info).is_some() {
+                        self.counters.superseded_frames += 1;
+                    }
+                }
+                Err(reason) => {
+                    self.rejected.add(reason);
+                    self.telemetry.push(Event::FrameRejected { seq: obs.header.seq, reason });
+                }
+            }
+        }
+        match newest {
+            Some(frame) => self.tick(frame),
+            None => self.watch_silence(),
+        }
+        let now = mono_ns();
+        if now.saturating_sub(self.last_heartbeat_ns) as f64 >= self.cfg.control.heartbeat_ms * 1e6 {
+            self.heartbeat();
+        }
+    }
+
+    /// Acts on one accepted frame: stale check, inference, overrun policy, publish.
+    fn tick(&mut self, frame: FrameInfo) {
+        self.last_frame = Some(frame);
+        self.warned_silence = false;
+        let age = frame.receive_ns.saturating_sub(frame.capture_ns);
+        if age > self.cfg.max_frame_age_ns() {
+            self.stats.stale_frames += 1;
+            self.telemetry.push(Event::StaleFrame { seq: frame.seq, age_ns: age });
+            return;
+        }
+        if self.state == controller_state::STOPPED {
+            self.publish(&frame, &stop_output(self.ctl.last_output()), STOP_FLAGS, 0);
+            return;
+        }
+        let mut timing = TickTiming { capture_ns: frame.capture_ns, receive_ns: frame.receive_ns, ..Default::default() };
+        let previous = self.ctl.last_output();
+        self.ctl.preprocess();
+        timing.preprocessed_ns = mono_ns();
+        let result = self.ctl.infer();
+        timing.inferred_ns = mono_ns();
+        let deadline = frame.capture_ns + self.cfg.deadline_ns();
+        let compute = timing.inferred_ns - frame.receive_ns;
+
+        let (out, flags) = match result {
+            Err(error) => {
+                self.counters.infer_errors += 1;
+                self.telemetry.push(Event::InferFailed { seq: frame.seq, error });
+                // A failed step is an overrun of the worst kind: stop the arm for this frame.
+                (stop_output(previous), STOP_FLAGS)
+            }
+            Ok(out) if timing.inferred_ns <= deadline => (out, 0),
+            Ok(_) => {
+                self.telemetry.push(Event::DeadlineMiss {
+                    seq: frame.seq,
+                    latency_ns: timing.inferred_ns - frame.capture_ns,
+                    policy: self.cfg.control.overrun,
+                });
+                match self.cfg.control.overrun {
+                    OverrunPolicy::Skip => {
+                        self.counters.skipped_commands += 1;
+                        timing.published_ns = mono_ns();
+                        self.finish_tick(&timing);
+                        return;
+                    }
+                    OverrunPolicy::Hold => {
+                        self.counters.held_commands += 1;
+                        (previous.unwrap_or_else(|| stop_output(None)), cmd_flags::HOLD | cmd_flags::LATE)
+                    }
+                    OverrunPolicy::SafeStop => {
+                        self.counters.safe_stops += 1;
+                        self.state = controller_state::STOPPED;
+                        self.heartbeat();
+                        (stop_output(previous), STOP_FLAGS | cmd_flags::LATE)
+                    }
+                }
+            }
+        };
+        self.publish(&frame, &out, flags, compute);
+        timing.published_ns = mono_ns();
+        self.finish_tick(&timing);
+    }
+
+    fn finish_tick(&mut self, timing: &TickTiming) {
+        self.stats.record(timing, self.cfg.period_ns(), self.cfg.deadline_ns());
+        if self.stats.ticks % 250 == 0 {
+            self.telemetry.push(Event::Progress {
+                ticks: self.stats.ticks,
+                deadline_misses: self.stats.deadline_misses,
+                last_latency_ns: timing.published_ns - timing.capture_ns,
+            });
+        }
+    }
+
+    fn publish(&mut self, frame: &FrameInfo, out: &PolicyOutput, flags: u32, compute_ns: u64) {
+        if let Err(error) = self.ports.commands.publish_with(|c| encode(c, frame, out, flags, compute_ns)) {
+            self.counters.publish_errors += 1;
+            self.telemetry.push(Event::PublishFailed { error });
+        }
+    }
+
+    /// Warns once per silence when an episode runs but frames stopped coming.
+    fn watch_silence(&mut self) {
+        let (Some(episode), Some(last)) = (self.ctl.episode(), self.last_frame) else { return };
+        let silent_ms = mono_ns().saturating_sub(last.receive_ns) / 1_000_000;
+        if !self.warned_silence && silent_ms >= 1000 {
+            self.warned_silence = true;
+            self.telemetry.push(Event::FramesStopped { episode, silent_ms });
+        }
+    }
+
+    fn heartbeat(&mut self) {
+        let now = mono_ns();
+        self.last_heartbeat_ns = now;
+        let (state, episode, granted) = (self.state, self.ctl.episode().unwrap_or(0), self.granted);
+        let (ticks, misses, stale) = (self.stats.ticks, self.stats.deadline_misses, self.stats.stale_frames);
+        let (rejected, res) = (self.rejected.total(), self.ctl.res());
+        let sent = self.ports.status.publish_with(|s| {
+            s.episode = episode;
+            s.ticks = ticks;
+            s.deadline_misses = misses;
+            s.rejected_frames = rejected;
+            s.stale_frames = stale;
+            s.state = state;
+            s.granted = granted.bits();
+            s.priority = granted.priority;
+            s.cpu = granted.cpu;
+            s.res = res;
+        });
+        if let Err(error) = sent {
+            self.counters.publish_errors += 1;
+            self.telemetry.push(Event::PublishFailed { error });
+        }
+    }
+
+    /// Stops the arm (zero motion, gripper kept), says so, and writes the report.
+    fn shutdown(mut self) -> Result<LatencyReport, DaemonError> {
+        rt::drop_priority();
+        if let (Some(frame), Some(_)) = (self.last_frame, self.ctl.episode()) {
+            let hold = stop_output(self.ctl.last_output());
+            self.publish(&frame, &hold, cmd_flags::HOLD | cmd_flags::SAFE_STOP, 0);
+        }
+        self.state = controller_state::SHUTDOWN;
+        self.heartbeat();
+        let report = self.report();
+        // Dropping the sender ends the logger thread once it has drained the queue.
+        let Daemon { telemetry, logger, .. } = self;
+        drop(telemetry);
+        if let Some(h) = logger {
+            let _ = h.join();
+        }
+        write_report(&report)?;
+        Ok(report)
+    }
+
+    fn report(&mut self) -> LatencyReport {
+        self.counters.rejected_frames = self.rejected.to_map();
+        self.counters.lost_frames = self.ctl.frame_gaps();
+        self.counters.telemetry_dropped = self.telemetry.dropped();
+        let s = &self.stats;
+        LatencyReport {
+            model: self.ctl.policy().meta().clone(),
+            config: self.cfg.clone(),
+            granted: self.granted,
+            ticks: s.ticks,
+            deadline_misses: s.deadline_misses,
+            stale_frames: s.stale_frames,
+            counters: self.counters.clone(),
+            latency_ms: s.obs_to_cmd.summary(),
+            compute_ms: s.compute.summary(),
+            preprocess_ms: s.preprocess.summary(),
+            inference_ms: s.inference.summary(),
+            publish_ms: s.publish.summary(),
+            release_jitter_ms: s.release_jitter.summary(),
+            latency_histogram: s.obs_to_cmd.buckets_ms(),
+        }
+    }
+}
+
+/// Writes the report atomically (temp file + rename), so a reader never sees half a file.
+fn write_report(report: &LatencyReport) -> Result<(), DaemonError> {
+    let path: &PathBuf = &report.config.telemetry.report;
+    let err = |e: std::io::Error| DaemonError::Report { path: path.display().to_string(), reason: e.to_string() };
+    let text = serde_json::to_string_pretty(report).expect("the report always serialises");
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, text).map_err(err)?;
+    std::fs::rename(&tmp, path).map_err(err)?;
+    log::info!(
+        "latency report {}: {} ticks, {} deadline misses, p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+        path.display(),
+        report.ticks,
+        report.deadline_misses,
+        report.latency_ms.p50,
+        report.latency_ms.p99,
+        report.latency_ms.max
+    );
+    Ok(())
+}

@@ -1,0 +1,236 @@
+//! Deadline tracking: fixed-size latency histograms and the per-tick timing record.
+//!
+//! The loop is released by frame arrival, not by its own timer: the camera (the robot process)
+//! is the clock, so a controller timer could only add up to one period of phase delay and drift
+//! against it. Each frame therefore carries its own absolute deadline, `capture + deadline_ms`
+//! on `CLOCK_MONOTONIC`. Release jitter is the spread of frame arrival intervals around the
+//! nominal period.
+//!
+//! Histograms have 10 us buckets up to 200 ms plus an overflow bucket and an exact maximum;
+//! they are allocated once and never allocate when recording.
+
+use serde::Serialize;
+
+/// Bucket width, ns.
+const BUCKET_NS: u64 = 10_000;
+/// Buckets below the overflow bucket: 0 .. 200 ms.
+const BUCKETS: usize = 20_000;
+
+/// A latency histogram that records without allocating.
+pub struct Histogram {
+    counts: Box<[u32]>,
+    overflow: u64,
+    total: u64,
+    max_ns: u64,
+    sum_ns: u128,
+}
+
+/// Percentiles of a histogram, ms (each bucket reports its upper edge; `max` is exact).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
+pub struct Summary {
+    pub count: u64,
+    pub mean: f64,
+    pub p50: f64,
+    pub p90: f64,
+    pub p99: f64,
+    pub p999: f64,
+    pub max: f64,
+}
+
+impl Default for Histogram {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Histogram {
+    pub fn new() -> Self {
+        Self { counts: vec![0; BUCKETS].into_boxed_slice(), overflow: 0, total: 0, max_ns: 0, sum_ns: 0 }
+    }
+
+    #[inline]
+    pub fn record(&mut self, ns: u64) {
+        let b = (ns / BUCKET_NS) as usize;
+        if b < BUCKETS {
+            self.counts[b] = self.counts[b].saturating_add(1);
+        } else {
+            self.overflow += 1;
+        }
+        self.total += 1;
+        self.max_ns = self.max_ns.max(ns);
+        self.sum_ns += ns as u128;
+    }
+
+    pub fn count(&self) -> u64 {
+        self.total
+    }
+
+    pub fn clear(&mut self) {
+        self.counts.fill(0);
+        self.overflow = 0;
+        self.total = 0;
+        self.max_ns = 0;
+        self.sum_ns = 0;
+    }
+
+    /// Value at quantile `q` in [0, 1], ns: the upper edge of the bucket holding it.
+    pub fn quantile_ns(&self, q: f64) -> u64 {
+        if self.total == 0 {
+            return 0;
+        }
+        let rank = ((q * self.total as f64).ceil() as u64).clamp(1, self.total);
+        let mut seen = 0u64;
+        for (i, &c) in self.counts.iter().enumerate() {
+            seen += c as u64;
+            if seen >= rank {
+                return ((i as u64 + 1) * BUCKET_NS).min(self.max_ns);
+            }
+        }
+        self.max_ns
+    }
+
+    pub fn summary(&self) -> Summary {
+        let ms = |ns: u64| ns as f64 / 1e6;
+        Summary {
+            count: self.total,
+            mean: if self.total == 0 { 0.0 } else { self.sum_ns as f64 / self.total as f64 / 1e6 },
+            p50: ms(self.quantile_ns(0.50)),
+            p90: ms(self.quantile_ns(0.90)),
+            p99: ms(self.quantile_ns(0.99)),
+            p999: ms(self.quantile_ns(0.999)),
+            max: ms(self.max_ns),
+        }
+    }
+
+    /// Non-empty buckets as (lower edge ms, count), for plots.
+    pub fn buckets_ms(&self) -> Vec<(f64, u64)> {
+        let mut v: Vec<(f64, u64)> = self
+            .counts
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| **c > 0)
+            .map(|(i, c)| ((i as u64 * BUCKET_NS) as f64 / 1e6, *c as u64))
+            .collect();
+        if self.overflow > 0 {
+            v.push(((BUCKETS as u64 * BUCKET_NS) as f64 / 1e6, self.overflow));
+        }
+        v
+    }
+}
+
+/// Timing of one tick, ns on `CLOCK_MONOTONIC`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct TickTiming {
+    /// When the robot captured the frame.
+    pub capture_ns: u64,
+    /// When the controller took the frame off the bus (the tick's release).
+    pub receive_ns: u64,
+    /// After validation, buffer push and dynamic images.
+    pub preprocessed_ns: u64,
+    /// After the policy step.
+    pub inferred_ns: u64,
+    /// After the command was handed to the bus.
+    pub published_ns: u64,
+}
+
+/// All latency histograms of a run, plus the deadline counters.
+#[derive(Default)]
+pub struct DeadlineStats {
+    /// |arrival interval - period|: how regularly ticks are released.
+    pub release_jitter: Histogram,
+    pub preprocess: Histogram,
+    pub inference: Histogram,
+    pub publish: Histogram,
+    /// Whole tick on the controller, receive to publish.
+    pub compute: Histogram,
+    /// Frame capture to command publish: what the robot experiences.
+    pub obs_to_cmd: Histogram,
+    pub ticks: u64,
+    pub deadline_misses: u64,
+    pub stale_frames: u64,
+    last_receive_ns: Option<u64>,
+}
+
+impl DeadlineStats {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Records a completed tick; returns whether it missed `deadline_ns` (relative to capture).
+    pub fn record(&mut self, t: &TickTiming, period_ns: u64, deadline_ns: u64) -> bool {
+        if let Some(prev) = self.last_receive_ns {
+            let interval = t.receive_ns.saturating_sub(prev);
+            self.release_jitter.record(interval.abs_diff(period_ns));
+        }
+        self.last_receive_ns = Some(t.receive_ns);
+        self.preprocess.record(t.preprocessed_ns.saturating_sub(t.receive_ns));
+        self.inference.record(t.inferred_ns.saturating_sub(t.preprocessed_ns));
+        self.publish.record(t.published_ns.saturating_sub(t.inferred_ns));
+        self.compute.record(t.published_ns.saturating_sub(t.receive_ns));
+        let latency = t.published_ns.saturating_sub(t.capture_ns);
+        self.obs_to_cmd.record(latency);
+        self.ticks += 1;
+        let missed = latency > deadline_ns;
+        if missed {
+            self.deadline_misses += 1;
+        }
+        missed
+    }
+
+    /// A new episode restarts the arrival-interval measurement (the gap between episodes is not
+    /// jitter).
+    pub fn episode_boundary(&mut self) {
+        self.last_receive_ns = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_of_a_uniform_distribution() {
+        let mut h = Histogram::new();
+        for i in 1..=1000u64 {
+            h.record(i * 10_000); // 0.01 .. 10 ms
+        }
+        let s = h.summary();
+        assert_eq!(s.count, 1000);
+        assert!((s.p50 - 5.0).abs() <= 0.011, "{s:?}");
+        assert!((s.p99 - 9.9).abs() <= 0.011, "{s:?}");
+        assert!((s.max - 10.0).abs() < 1e-9, "{s:?}");
+    }
+
+    #[test]
+    fn overflow_is_counted_and_max_is_exact() {
+        let mut h = Histogram::new();
+        h.record(1_000);
+        h.record(500_000_000);
+        assert_eq!(h.count(), 2);
+        assert_eq!(h.quantile_ns(1.0), 500_000_000);
+        assert_eq!(h.summary().max, 500.0);
+        assert_eq!(h.buckets_ms().last().copied(), Some((200.0, 1)));
+    }
+
+    #[test]
+    fn empty_histogram_reports_zeros() {
+        assert_eq!(Histogram::new().summary(), Summary::default());
+    }
+
+    #[test]
+    fn deadline_miss_is_judged_from_capture() {
+        let mut d = DeadlineStats::new();
+        let t = TickTiming {
+            capture_ns: 0,
+            receive_ns: 1_000_000,
+            preprocessed_ns: 2_000_000,
+            inferred_ns: 20_000_000,
+            published_ns: 21_000_000,
+        };
+        assert!(!d.record(&t, 40_000_000, 30_000_000));
+        let late = TickTiming { published_ns: 31_000_000, ..t };
+        assert!(d.record(&late, 40_000_000, 30_000_000));
+        assert_eq!((d.ticks, d.deadline_misses), (2, 1));
+        assert_eq!(d.inference.count(), 2);
+    }
+}

@@ -1,0 +1,114 @@
+//! Telemetry off the real-time thread.
+//!
+//! The control thread never formats or writes a log line on the tick: it pushes small `Copy`
+//! events into a bounded, preallocated queue (`try_send`, never blocks, never allocates), and a
+//! logger thread turns them into `log` records. A full queue drops the event and counts it.
+
+use std::thread::JoinHandle;
+
+use crossbeam_channel::{bounded, Receiver, Sender, TrySendError};
+
+use crate::config::OverrunPolicy;
+use crate::ipc::PublishError;
+use crate::msg::Rejection;
+use crate::policy::InferError;
+
+/// Something worth telling an operator, produced on the tick.
+#[derive(Debug, Clone, Copy)]
+pub enum Event {
+    TaskStarted { episode: u64, scenario: u32, seed: u64 },
+    TaskRejected { reason: Rejection },
+    FrameRejected { seq: u64, reason: Rejection },
+    /// A frame older than `loop.max_frame_age_ms` when it arrived.
+    StaleFrame { seq: u64, age_ns: u64 },
+    DeadlineMiss { seq: u64, latency_ns: u64, policy: OverrunPolicy },
+    InferFailed { seq: u64, error: InferError },
+    PublishFailed { error: PublishError },
+    /// No frame for a while during an episode: the robot may have died.
+    FramesStopped { episode: u64, silent_ms: u64 },
+    /// Periodic progress (every 250 ticks).
+    Progress { ticks: u64, deadline_misses: u64, last_latency_ns: u64 },
+}
+
+/// The control thread's end of the queue.
+pub struct Telemetry {
+    tx: Sender<Event>,
+    dropped: u64,
+}
+
+impl Telemetry {
+    /// Queues an event; never blocks. A full queue drops it and counts the drop.
+    #[inline]
+    pub fn push(&mut self, e: Event) {
+        match self.tx.try_send(e) {
+            Ok(()) => {}
+            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => self.dropped += 1,
+        }
+    }
+
+    /// Events lost to a full queue.
+    pub fn dropped(&self) -> u64 {
+        self.dropped
+    }
+}
+
+/// Starts the logger thread with a queue of `capacity` events. The thread ends when the
+/// returned [`Telemetry`] is dropped, after logging what is still queued.
+pub fn spawn_logger(capacity: usize) -> (Telemetry, JoinHandle<()>) {
+    let (tx, rx) = bounded(capacity);
+    let handle = std::thread::Builder::new()
+        .name("geeco-telemetry".into())
+        .spawn(move || log_events(rx))
+        .expect("cannot spawn the telemetry thread");
+    (Telemetry { tx, dropped: 0 }, handle)
+}
+
+/// A queue without a logger thread: events are kept for the caller to drain (tests, benches).
+pub fn queue(capacity: usize) -> (Telemetry, Receiver<Event>) {
+    let (tx, rx) = bounded(capacity);
+    (Telemetry { tx, dropped: 0 }, rx)
+}
+
+fn log_events(rx: Receiver<Event>) {
+    for e in rx {
+        match e {
+            Event::TaskStarted { episode, scenario, seed } => {
+                let name = crate::msg::Scenario::from_u32(scenario).map_or("?", |s| s.name());
+                log::info!("task started: episode {episode}, scenario {name}, seed {seed}");
+            }
+            Event::TaskRejected { reason } => log::warn!("task rejected: {reason}"),
+            Event::FrameRejected { seq, reason } => log::warn!("frame {seq} rejected: {reason}"),
+            Event::StaleFrame { seq, age_ns } => {
+                log::warn!("frame {seq} is stale ({:.1} ms old on arrival), not acted on", age_ns as f64 / 1e6)
+            }
+            Event::DeadlineMiss { seq, latency_ns, policy } => log::warn!(
+                "deadline miss on frame {seq}: command ready {:.2} ms after capture, overrun policy {policy:?}",
+                latency_ns as f64 / 1e6
+            ),
+            Event::InferFailed { seq, error } => log::error!("inference failed on frame {seq}: {error}"),
+            Event::PublishFailed { error } => log::error!("command not published: {error}"),
+            Event::FramesStopped { episode, silent_ms } => {
+                log::warn!("episode {episode}: no frame for {silent_ms} ms; is the robot process alive?")
+            }
+            Event::Progress { ticks, deadline_misses, last_latency_ns } => log::info!(
+                "{ticks} ticks, {deadline_misses} deadline misses, last latency {:.2} ms",
+                last_latency_ns as f64 / 1e6
+            ),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_full_queue_drops_and_counts_instead_of_blocking() {
+        let (mut t, rx) = queue(2);
+        for _ in 0..5 {
+            t.push(Event::FrameRejected { seq: 1, reason: Rejection::NoTask });
+        }
+        assert_eq!(t.dropped(), 3);
+        assert_eq!(rx.try_iter().count(), 2);
+    }
+}

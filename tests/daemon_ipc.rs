@@ -1,0 +1,212 @@
+//! Two processes over iceoryx2: this test plays the robot, the real `geeco run` daemon (with
+//! the tiny test model) is the controller. Good frames must be answered by a command naming
+//! their sequence number; every kind of bad frame must be counted and never answered, and the
+//! loop must keep running after each. SIGTERM must produce a hold command and the report.
+//!
+//! Service names carry the test's process id and name, so tests run in parallel.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command as Proc, Stdio};
+use std::time::{Duration, Instant};
+
+use geeco::clock::mono_ns;
+use geeco::ipc::{Bus, RobotPorts, ServiceNames};
+use geeco::msg::{
+    cmd_flags, controller_state, Command, MsgHeader, Observation, Scenario, KIND_OBSERVATION, MAGIC,
+    VERSION,
+};
+
+const RES: u16 = 16;
+const EPISODE: u64 = 7;
+
+/// Kills the daemon if the test fails half-way, so no process outlives the test.
+struct Daemon {
+    child: Child,
+    log: PathBuf,
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Daemon {
+    fn log_text(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+}
+
+fn workdir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("geeco-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn start_daemon(dir: &Path, prefix: &str) -> Daemon {
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tiny_geeco-f.onnx");
+    let cfg = dir.join("daemon.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[loop]\nperiod_ms = 1000.0\ndeadline_ms = 1000.0\nmax_frame_age_ms = 1000.0\npoll_us = 100\n\
+             [rt]\nmlockall = false\npriority = 0\ncpu = -1\n\
+             [model]\npath = \"{}\"\n[ipc]\nprefix = \"{prefix}\"\n[telemetry]\nreport = \"{}\"\n",
+            model.display(),
+            dir.join("report.json").display()
+        ),
+    )
+    .unwrap();
+    let log = dir.join("daemon.log");
+    let child = Proc::new(env!("CARGO_BIN_EXE_geeco"))
+        .args(["run", "--config"])
+        .arg(&cfg)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .expect("spawn geeco run");
+    Daemon { child, log }
+}
+
+/// Polls `f` until it returns `Some` or `timeout` passes (the watchdog of every wait here).
+fn wait_for<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let start = Instant::now();
+    while start.elapsed() < timeout {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    None
+}
+
+fn wait_state(ports: &RobotPorts, state: u32, daemon: &Daemon) {
+    wait_for(Duration::from_secs(60), || {
+        let s = ports.controller_status.receive()?;
+        (s.state == state).then_some(())
+    })
+    .unwrap_or_else(|| panic!("daemon never reached state {state}; log:\n{}", daemon.log_text()));
+}
+
+fn fill_frame(o: &mut Observation, step: u32) {
+    o.episode = EPISODE;
+    o.capture_ns = mono_ns();
+    o.step = step;
+    o.res = RES;
+    o.joints = [0.1 * step as f32; 7];
+    for (i, p) in o.pixels_mut().iter_mut().enumerate() {
+        *p = ((i as u32 * 7 + step * 13) % 251) as u8;
+    }
+}
+
+fn next_command(ports: &RobotPorts, timeout: Duration) -> Option<Command> {
+    wait_for(timeout, || ports.commands.receive().map(|s| *s))
+}
+
+#[test]
+fn daemon_answers_good_frames_and_rejects_bad_ones_across_processes() {
+    let prefix = format!("geeco-test-{}-ipc", std::process::id());
+    let dir = workdir("ipc");
+    let bus = Bus::new(&format!("robot-{}", std::process::id())).unwrap();
+    let mut ports = bus.robot_ports(&ServiceNames::new(&prefix)).unwrap();
+    let daemon = start_daemon(&dir, &prefix);
+    wait_state(&ports, controller_state::IDLE, &daemon);
+
+    ports
+        .tasks
+        .publish_with(|t| {
+            t.episode = EPISODE;
+            t.seed = 1;
+            t.scenario = Scenario::Goal2Cube2Pick as u32;
+            t.steps = 200;
+            t.res = RES;
+            t.target_pixels_mut().fill(128);
+        })
+        .unwrap();
+    wait_state(&ports, controller_state::RUNNING, &daemon);
+
+    let mut step = 0u32;
+    let mut good = |ports: &mut RobotPorts| {
+        let seq = ports.observations.publish_with(|o| fill_frame(o, step)).unwrap();
+        step += 1;
+        let cmd = next_command(ports, Duration::from_secs(20))
+            .unwrap_or_else(|| panic!("no command for frame {seq}; log:\n{}", daemon.log_text()));
+        assert_eq!(cmd.answers_seq, seq);
+        assert_eq!(cmd.episode, EPISODE);
+        assert_eq!(cmd.validate(), Ok(()), "the daemon sent an invalid command {cmd:?}");
+        assert_eq!(cmd.flags, 0);
+        seq
+    };
+    for _ in 0..5 {
+        good(&mut ports);
+    }
+
+    // Each bad frame: no command may answer it, and the next good frame is still answered.
+    type Forge = fn(&mut Observation, u64);
+    let bad: [(&str, Forge); 7] = [
+        ("bad_magic", |o, seq| {
+            fill_frame(o, 99);
+            o.header = MsgHeader { magic: 0x1234_5678, ..MsgHeader::new(KIND_OBSERVATION, seq + 1, 0) };
+        }),
+        ("bad_version", |o, seq| {
+            fill_frame(o, 99);
+            o.header = MsgHeader { version: VERSION + 1, ..MsgHeader::new(KIND_OBSERVATION, seq + 1, 0) };
+        }),
+        ("bad_resolution", |o, seq| {
+            fill_frame(o, 99);
+            o.res = 64;
+            o.header = MsgHeader::new(KIND_OBSERVATION, seq + 1, 0);
+        }),
+        ("non_finite_joints", |o, seq| {
+            fill_frame(o, 99);
+            o.joints[2] = f32::NAN;
+            o.header = MsgHeader::new(KIND_OBSERVATION, seq + 1, 0);
+        }),
+        ("repeated_seq", |o, seq| {
+            fill_frame(o, 99);
+            o.header = MsgHeader::new(KIND_OBSERVATION, seq, 0);
+        }),
+        ("out_of_order_seq", |o, seq| {
+            fill_frame(o, 99);
+            o.header = MsgHeader::new(KIND_OBSERVATION, seq - 2, 0);
+        }),
+        ("wrong_episode", |o, seq| {
+            fill_frame(o, 99);
+            o.episode = EPISODE + 1;
+            o.header = MsgHeader::new(KIND_OBSERVATION, seq + 1, 0);
+        }),
+    ];
+    for (name, forge) in bad {
+        let last = ports.observations.last_seq();
+        ports.observations.publish_forged(|o| forge(o, last)).unwrap();
+        if let Some(cmd) = next_command(&ports, Duration::from_millis(300)) {
+            panic!("{name}: the daemon answered a bad frame with {cmd:?}");
+        }
+        // The publisher's own counter is still `last`, so the next good frame is `last + 1`.
+        good(&mut ports);
+    }
+    assert_eq!(MAGIC, u32::from_le_bytes(*b"GECO"));
+
+    // SIGTERM: the daemon finishes, sends a hold (zero motion) and writes its report.
+    // SAFETY: plain syscall on our own child's pid.
+    unsafe { libc::kill(daemon.child.id() as i32, libc::SIGTERM) };
+    let hold = next_command(&ports, Duration::from_secs(20)).expect("no hold command on shutdown");
+    assert_eq!(hold.dee, [0.0; 3]);
+    assert_ne!(hold.flags & cmd_flags::HOLD, 0);
+    let report_path = dir.join("report.json");
+    let report: serde_json::Value = wait_for(Duration::from_secs(20), || {
+        serde_json::from_str(&std::fs::read_to_string(&report_path).ok()?).ok()
+    })
+    .unwrap_or_else(|| panic!("no report; log:\n{}", daemon.log_text()));
+    assert_eq!(report["ticks"], 12, "{report:#}");
+    let rejected = &report["counters"]["rejected_frames"];
+    for (name, _) in bad {
+        assert_eq!(rejected[name], 1, "{name} not counted once: {rejected}");
+    }
+    assert!(report["latency_ms"]["p50"].as_f64().unwrap() > 0.0);
+    let log = daemon.log_text();
+    assert!(log.contains("repeated sequence number") && log.contains("NaN"), "reasons not logged:\n{log}");
+    drop(daemon);
+    let _ = std::fs::remove_dir_all(&dir);
+}
