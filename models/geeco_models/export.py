@@ -1,0 +1,203 @@
+"""ONNX export: one control step per call, explicit LSTM state (docs/contracts.md §2).
+
+    python -m geeco_models.export --ckpt RUN_DIR[/best.pt] --out policy.onnx
+
+Graph: static shapes, batch 1, opset 17 (torch's dynamo exporter writes opset 18; the optimised
+graph holds only Conv (TF-SAME padding folded into its asymmetric ``pads``), Relu, MatMul/Gemm,
+Add, Mul, Sub, Sigmoid, Tanh, Slice, Reshape, Unsqueeze, Expand, Concat, which onnx's version
+converter takes down to 17). The aux outputs are de-normalised inside the graph, so they are world
+coordinates in metres (``geeco.aux_frame = world``). After writing, the file is checked with
+onnx.checker and run with onnxruntime against PyTorch on random inputs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+import warnings
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from .nets import GeecoNet, build
+
+log = logging.getLogger("geeco_models.export")
+
+OPSET = 17
+OUTPUT_NAMES = ("dee", "grip_logits", "aux_ee", "aux_obj", "h_out", "c_out")
+
+
+def input_spec(net: GeecoNet):
+    """[(name, shape)] of the ONNX inputs, in order (contracts §2)."""
+    r, k, hd = net.cfg.res, net.cfg.k, net.cfg.hidden
+    img = (1, 3, r, r)
+    spec = {
+        "geeco-f": [("obs", img), ("dyn", img), ("diff", img), ("joints", (1, 7))],
+        "geeco-d": [("obs", img), ("diff", img), ("joints", (1, 7))],
+        "geeco-r": [("frames", (1, k, 3, r, r)), ("target", img), ("joints_seq", (1, k, 7))],
+        "e2evmc": [("frames", (1, k, 3, r, r)), ("joints_seq", (1, k, 7))],
+    }[net.cfg.variant]
+    return spec + [("h", (1, hd)), ("c", (1, hd))]
+
+
+def output_spec(net: GeecoNet):
+    hd = net.cfg.hidden
+    return [("dee", (1, 3)), ("grip_logits", (1, 3)), ("aux_ee", (1, 3)), ("aux_obj", (1, 3)),
+            ("h_out", (1, hd)), ("c_out", (1, hd))]
+
+
+class StepModule(nn.Module):
+    """One control step: contract inputs (batch 1) -> contract outputs (aux in world metres)."""
+
+    def __init__(self, net: GeecoNet):
+        super().__init__()
+        self.net = net
+        self.names = [n for n, _ in input_spec(net)][:-2]
+
+    def forward(self, *xs):
+        *ins, h, c = xs
+        inp = {n: x.unsqueeze(1) for n, x in zip(self.names, ins)}  # add the L = 1 axis
+        out, h2, c2 = self.net(inp, h, c)
+        b = h.shape[0]
+        r = lambda x: x.reshape(b, 3)
+        return (r(out["dee"]), r(out["grip_logits"]), self.net.aux_to_world(r(out["aux_ee"])),
+                self.net.aux_to_world(r(out["aux_obj"])), h2, c2)
+
+
+def random_inputs(net: GeecoNet, seed: int = 0, zero_state: bool = False):
+    """Contract-shaped random inputs: images in [0, 1], joints in [-2, 2] rad, h/c in [-0.5, 0.5]."""
+    g = torch.Generator().manual_seed(seed)
+    xs = []
+    for name, shape in input_spec(net):
+        if name in ("h", "c"):
+            x = torch.zeros(shape) if zero_state else torch.rand(shape, generator=g) - 0.5
+        elif name.startswith("joints"):
+            x = (torch.rand(shape, generator=g) * 4 - 2)
+        else:
+            x = torch.rand(shape, generator=g)
+        xs.append(x.float())
+    return xs
+
+
+def metadata(variant, res, k, lam, dataset, train_steps, commit):
+    return {
+        "geeco.variant": variant,
+        "geeco.res": str(int(res)),
+        "geeco.k": str(int(k)),
+        "geeco.lambda": f"{float(lam):g}",
+        "geeco.dataset": str(dataset),
+        "geeco.train_steps": str(int(train_steps)),
+        "geeco.commit": str(commit),
+        "geeco.aux_frame": "world",
+    }
+
+
+def export_onnx(net: GeecoNet, path: str, meta: dict, verify: bool = True, tol: float = 1e-5):
+    """Export ``net`` to ``path`` with ``meta`` as metadata_props; returns max abs diff."""
+    import onnx
+    import onnx.version_converter
+
+    net = net.eval().cpu()
+    step = StepModule(net).eval()
+    xs = random_inputs(net, seed=1)
+    names_in = [n for n, _ in input_spec(net)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        prog = torch.onnx.export(step, tuple(xs), None, input_names=names_in,
+                                 output_names=list(OUTPUT_NAMES), opset_version=18, dynamo=True,
+                                 optimize=True, verbose=False)
+    model = prog.model_proto
+    model = onnx.version_converter.convert_version(model, OPSET)
+    model.producer_name = "geeco_models"
+    model.doc_string = (f"GEECO policy {meta.get('geeco.variant')} at {meta.get('geeco.res')} px, "
+                        "one control step per call, explicit LSTM state (docs/contracts.md §2)")
+    del model.metadata_props[:]
+    for kk, vv in meta.items():
+        p = model.metadata_props.add()
+        p.key, p.value = kk, str(vv)
+    onnx.checker.check_model(model, full_check=True)
+    _check_signature(model, net)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    onnx.save(model, path)
+    if not verify:
+        return None
+    diff = 0.0
+    for seed, zero in ((2, False), (3, True)):
+        xs = random_inputs(net, seed=seed, zero_state=zero)
+        ref = torch_step(net, xs)
+        got = ort_step(path, net, xs)
+        diff = max(diff, max(float(np.abs(a - b).max()) for a, b in zip(ref, got)))
+    if diff > tol:
+        raise RuntimeError(f"{path}: onnxruntime differs from PyTorch by {diff:.3g} > {tol}")
+    return diff
+
+
+def _check_signature(model, net):
+    def shp(v):
+        return tuple(d.dim_value for d in v.type.tensor_type.shape.dim)
+
+    got_in = [(i.name, shp(i)) for i in model.graph.input]
+    got_out = [(o.name, shp(o)) for o in model.graph.output]
+    want_in = [(n, tuple(s)) for n, s in input_spec(net)]
+    want_out = [(n, tuple(s)) for n, s in output_spec(net)]
+    if got_in != want_in or got_out != want_out:
+        raise RuntimeError(f"signature mismatch: inputs {got_in} outputs {got_out}, "
+                           f"contract {want_in} / {want_out}")
+
+
+@torch.no_grad()
+def torch_step(net: GeecoNet, xs):
+    return [o.numpy() for o in StepModule(net.eval())(*xs)]
+
+
+def ort_step(path: str, net: GeecoNet, xs):
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 1
+    sess = ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
+    feeds = {n: x.numpy() for (n, _), x in zip(input_spec(net), xs)}
+    return sess.run(list(OUTPUT_NAMES), feeds)
+
+
+def load_checkpoint(path: str):
+    if os.path.isdir(path):
+        cand = os.path.join(path, "best.pt")
+        path = cand if os.path.exists(cand) else os.path.join(path, "last.pt")
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    net = build(ck["net"])
+    net.load_state_dict(ck["model"])
+    return net.eval(), ck, path
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="python -m geeco_models.export", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--ckpt", required=True, help="checkpoint file, or run folder (best.pt)")
+    p.add_argument("--out", required=True, help="output .onnx path")
+    p.add_argument("--no-verify", action="store_true")
+    a = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
+    from .train import git_commit
+
+    net, ck, path = load_checkpoint(a.ckpt)
+    cfg = ck.get("config", {})
+    commit = cfg.get("commit", "unknown")
+    if commit == "unknown":
+        commit = git_commit()
+    meta = metadata(net.cfg.variant, net.cfg.res, net.cfg.k, cfg.get("lam", 0.0),
+                    cfg.get("dataset", "unknown"), ck.get("step", 0), commit)
+    diff = export_onnx(net, a.out, meta, verify=not a.no_verify)
+    size = os.path.getsize(a.out)
+    print(f"wrote {a.out} ({size / 1e6:.2f} MB) from {path} (step {ck.get('step')}); "
+          + (f"onnxruntime vs PyTorch max abs diff {diff:.2e}" if diff is not None else "not verified"))
+    for kk, vv in meta.items():
+        print(f"  {kk} = {vv}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,397 @@
+"""Training CLI.
+
+    python -m geeco_models.train --data DIR --variant geeco-f --res 64 --lambda 1 --steps N \
+        --out RUN_DIR [--device cpu|cuda] [--resume]
+
+    # several GPUs / machines, no new code:
+    torchrun --nproc_per_node=4 -m geeco_models.train --device cuda ...
+
+One gradient step = the next ``--seq-len`` consecutive windows of each of ``--batch`` streams
+(default 32 x 1 = the paper's batch of 32 windows), LSTM state carried between steps of a stream
+(see data.py for why). Adam, lr 1e-4. Every ``--val-every`` steps the validation split (whole
+episodes from a zero state, at most ``--val-episodes`` of them) is evaluated; the checkpoint with
+the lowest validation *action* loss (MSE(dee) + CE(grip), the part of the loss that drives the
+robot; the total with lambda is logged too) is kept as ``best.pt``. This is model selection by
+validation loss; closed-loop selection in hil_sim comes with the evaluation harness.
+
+RUN_DIR holds: config.json (the run's configuration), last.pt (+ streams_r<rank>.pt, for
+--resume), best.pt, metrics.jsonl, summary.json. Ctrl-C / SIGTERM write last.pt before exiting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import torch
+
+from . import data as D
+from .nets import VARIANTS, NetConfig, build, count_params, loss_fn
+
+log = logging.getLogger("geeco_models.train")
+
+COMPAT_KEYS = ("variant", "res", "width", "hidden", "k", "lam", "batch", "seq_len", "lr", "seed",
+               "clip_dee")
+
+
+def git_commit() -> str:
+    try:
+        r = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=os.path.dirname(__file__),
+                           capture_output=True, text=True, timeout=10)
+        if r.returncode == 0 and r.stdout.strip():
+            return r.stdout.strip()
+    except Exception:
+        pass
+    return "unknown"
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(prog="python -m geeco_models.train", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", required=True, help="dataset folder (meta.json + episodes/)")
+    p.add_argument("--variant", default="geeco-f", choices=VARIANTS)
+    p.add_argument("--res", type=int, default=64, help="must equal the dataset's res")
+    p.add_argument("--lambda", dest="lam", type=float, default=1.0, help="aux loss weight")
+    p.add_argument("--steps", type=int, required=True, help="total gradient steps")
+    p.add_argument("--out", required=True, help="run folder")
+    p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    p.add_argument("--resume", action="store_true", help="continue from RUN_DIR/last.pt")
+    p.add_argument("--batch", type=int, default=32, help="streams (sequences) per step")
+    p.add_argument("--seq-len", type=int, default=1,
+                   help="consecutive windows per stream per step (truncated-BPTT length)")
+    p.add_argument("--lr", type=float, default=1e-4)
+    p.add_argument("--width", type=float, default=1.0, help="encoder filter multiplier")
+    p.add_argument("--hidden", type=int, default=128, help="LSTM / FC size")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--val-every", type=int, default=1000)
+    p.add_argument("--val-episodes", type=int, default=32, help="cap on validation episodes")
+    p.add_argument("--ckpt-every", type=int, default=500)
+    p.add_argument("--log-every", type=int, default=20)
+    p.add_argument("--threads", type=int, default=0,
+                   help="torch CPU threads (0: cores / local processes)")
+    p.add_argument("--max-train-episodes", type=int, default=None)
+    p.add_argument("--max-minutes", type=float, default=None,
+                   help="stop (and checkpoint) after this much wall time")
+    p.add_argument("--precompute", default="auto", choices=("auto", "yes", "no"),
+                   help="precompute dynamic images per episode (numpy) or build them per batch")
+    p.add_argument("--no-clip-dee", dest="clip_dee", action="store_false",
+                   help="regress the unclipped expert command (default: clipped to [-1, 1])")
+    p.add_argument("--channels-last", default="auto", choices=("auto", "yes", "no"),
+                   help="channels-last conv weights (auto: on for CPU, where oneDNN is faster)")
+    p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
+    return p.parse_args(argv)
+
+
+class Dist:
+    def __init__(self, device: str):
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        self.local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+        self.local_world = int(os.environ.get("LOCAL_WORLD_SIZE", str(self.world)))
+        if device == "cuda":
+            if not torch.cuda.is_available():
+                raise SystemExit("--device cuda but no CUDA device is available")
+            torch.cuda.set_device(self.local_rank)
+            self.device = torch.device("cuda", self.local_rank)
+        else:
+            self.device = torch.device("cpu")
+        if self.world > 1:
+            import torch.distributed as dist
+
+            dist.init_process_group(backend="nccl" if device == "cuda" else "gloo")
+            self.rank = dist.get_rank()
+
+    @property
+    def main(self):
+        return self.rank == 0
+
+    def barrier(self):
+        if self.world > 1:
+            import torch.distributed as dist
+
+            dist.barrier()
+
+    def close(self):
+        if self.world > 1:
+            import torch.distributed as dist
+
+            dist.destroy_process_group()
+
+
+def _atomic_save(obj, path):
+    tmp = path + ".tmp"
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def _write_json(path, obj):
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=2)
+    os.replace(tmp, path)
+
+
+@torch.no_grad()
+def evaluate(model, ds: D.DemoDataset, episodes, lam, device, group=8, chunk=25):
+    model.eval()
+    sums = {"total": 0.0, "action": 0.0, "dee": 0.0, "grip": 0.0, "aux_ee": 0.0, "aux_obj": 0.0,
+            "grip_acc": 0.0}
+    n = 0.0
+    h = c = None
+    for g, reset, mask in D.val_chunks(ds, episodes, group, chunk):
+        if reset[:, 0].all():
+            h, c = model.zero_state(g.shape[0], device)
+        inp, tgt = ds.gather(g, device)
+        out, h, c = model(inp, h, c, torch.from_numpy(reset).to(device))
+        m = torch.from_numpy(mask).to(device)
+        tgt["mask"] = m
+        total, parts = loss_fn(out, tgt, lam)
+        w = float(m.sum())
+        acc = ((out["grip_logits"].argmax(-1) == tgt["grip"]).float() * m).sum() / max(w, 1.0)
+        sums["total"] += float(total) * w
+        sums["action"] += float(parts["dee"] + parts["grip"]) * w
+        for k in ("dee", "grip", "aux_ee", "aux_obj"):
+            sums[k] += float(parts[k]) * w
+        sums["grip_acc"] += float(acc) * w
+        n += w
+    model.train()
+    return {k: v / max(n, 1.0) for k, v in sums.items()}
+
+
+@torch.no_grad()
+def warmup_streams(model, ds, batcher, h, c, device):
+    """Run each stream from a zero state over the windows before its random start offset."""
+    model.eval()
+    for b, g in batcher.warmup_prefixes():
+        inp, _ = ds.gather(g[None, :], device)
+        h0, c0 = model.zero_state(1, device)
+        _, hb, cb = model(inp, h0, c0)
+        h[b] = hb[0]
+        c[b] = cb[0]
+    model.train()
+    batcher.needs_warmup = False
+    return h, c
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    dist_ = Dist(args.device)
+    dev = dist_.device
+    threads = args.threads or max(1, (os.cpu_count() or 2) // max(1, dist_.local_world))
+    torch.set_num_threads(threads)
+    try:
+        torch.set_num_interop_threads(1)
+    except RuntimeError:
+        pass
+    os.makedirs(args.out, exist_ok=True)
+    seed = args.seed + dist_.rank
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+    cfg_path = os.path.join(args.out, "config.json")
+    last_path = os.path.join(args.out, "last.pt")
+    best_path = os.path.join(args.out, "best.pt")
+    streams_path = os.path.join(args.out, f"streams_r{dist_.rank}.pt")
+    resume = args.resume and os.path.exists(last_path)
+    if args.resume and not resume and dist_.main:
+        log.info("--resume: no %s yet, starting fresh", last_path)
+
+    meta = D.load_meta(args.data)
+    if int(meta["res"]) != args.res:
+        raise SystemExit(f"--res {args.res} but the dataset {args.data} is recorded at {meta['res']} px")
+    precompute = {"auto": "auto", "yes": True, "no": False}[args.precompute]
+    ds = D.DemoDataset(args.data, "train", args.variant, precompute=precompute,
+                       max_episodes=args.max_train_episodes, clip_dee=args.clip_dee)
+    try:
+        vds = D.DemoDataset(args.data, "val", args.variant, precompute=precompute,
+                            clip_dee=args.clip_dee, max_episodes=args.val_episodes)
+    except ValueError as e:
+        log.warning("no validation split: %s", e)
+        vds = None
+
+    channels_last = {"auto": dev.type == "cpu", "yes": True, "no": False}[args.channels_last]
+    net_cfg = NetConfig(variant=args.variant, res=args.res, width=args.width, hidden=args.hidden)
+    run_cfg = {
+        "variant": args.variant, "res": args.res, "width": args.width, "hidden": args.hidden,
+        "k": net_cfg.k, "lam": args.lam, "batch": args.batch, "seq_len": args.seq_len,
+        "lr": args.lr, "seed": args.seed, "clip_dee": args.clip_dee, "steps": args.steps,
+        "data": os.path.abspath(args.data), "dataset": D.dataset_id(args.data, meta),
+        "scenario": meta.get("scenario"), "train_episodes": ds.n_episodes,
+        "train_windows": len(ds), "val_episodes": vds.n_episodes if vds else 0,
+        "skipped_episodes": [list(x) for x in ds.skipped + (vds.skipped if vds else [])],
+        "net": net_cfg.to_dict(), "device": args.device, "world_size": dist_.world,
+        "threads": threads, "torch": torch.__version__, "commit": git_commit(),
+        "selection": "lowest validation action loss (MSE dee + CE grip)",
+        "aux_frame_training": "normalised: (q_world - aux_centre) / aux_scale",
+        "channels_last": channels_last,
+    }
+    if resume:
+        with open(cfg_path) as f:
+            old = json.load(f)
+        bad = [k for k in COMPAT_KEYS if old.get(k) != run_cfg.get(k)]
+        if bad:
+            raise SystemExit(f"--resume: {', '.join(bad)} differ from {cfg_path}; use a new --out")
+        run_cfg["resumed_from_steps"] = old.get("steps")
+    if dist_.main:
+        _write_json(cfg_path, run_cfg)
+
+    torch.manual_seed(args.seed)  # identical initial weights on every rank
+    model = build(net_cfg).to(dev)
+    torch.manual_seed(seed)
+    if channels_last:
+        model = model.to(memory_format=torch.channels_last)
+    opt = torch.optim.Adam(model.parameters(), lr=args.lr)
+    batcher = D.StreamBatcher(ds, args.batch, args.seq_len, seed=args.seed, rank=dist_.rank,
+                              world=dist_.world)
+    h, c = model.zero_state(args.batch, dev)
+    step = 0
+    best = math.inf
+    wall_before = 0.0
+    if resume:
+        ck = torch.load(last_path, map_location=dev, weights_only=False)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["opt"])
+        step = ck["step"]
+        best = ck.get("best_val", math.inf)
+        wall_before = ck.get("wall_s", 0.0)
+        if os.path.exists(streams_path):
+            st = torch.load(streams_path, map_location=dev, weights_only=False)
+            if st.get("step") == step:
+                batcher.load_state_dict(st["batcher"])
+                h, c = st["h"].to(dev), st["c"].to(dev)
+                batcher.needs_warmup = False
+                torch.set_rng_state(st["torch_rng"])
+        log.info("resumed at step %d (best val %.4f)", step, best)
+    if batcher.needs_warmup:
+        h, c = warmup_streams(model, ds, batcher, h, c, dev)
+
+    train_model = model
+    if dist_.world > 1:
+        from torch.nn.parallel import DistributedDataParallel as DDP
+
+        train_model = DDP(model, device_ids=[dist_.local_rank] if dev.type == "cuda" else None)
+
+    if dist_.main:
+        log.info("%s res %d: %d parameters, state %d; train %d episodes / %d windows, val %d",
+                 args.variant, args.res, count_params(model), model.state_size, ds.n_episodes,
+                 len(ds), vds.n_episodes if vds else 0)
+
+    metrics = open(os.path.join(args.out, "metrics.jsonl"), "a") if dist_.main else None
+
+    def save_last():
+        if dist_.main:
+            _atomic_save({"model": model.state_dict(), "opt": opt.state_dict(), "step": step,
+                          "best_val": best, "net": net_cfg.to_dict(), "config": run_cfg,
+                          "wall_s": wall_before + time.time() - t_start}, last_path)
+        _atomic_save({"step": step, "batcher": batcher.state_dict(), "h": h.cpu(), "c": c.cpu(),
+                      "torch_rng": torch.get_rng_state()}, streams_path)
+        dist_.barrier()
+
+    def validate():
+        nonlocal best
+        if not dist_.main or vds is None:
+            return None
+        r = evaluate(model, vds, range(vds.n_episodes), args.lam, dev)
+        r["step"] = step
+        improved = r["action"] < best
+        if improved:
+            best = r["action"]
+            _atomic_save({"model": model.state_dict(), "step": step, "val": r,
+                          "net": net_cfg.to_dict(), "config": run_cfg}, best_path)
+        metrics.write(json.dumps({"val": r, "best": improved}) + "\n")
+        metrics.flush()
+        return r
+
+    stop = {"flag": False}
+
+    def on_signal(signum, frame):
+        stop["flag"] = True
+
+    old_handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    bar = None
+    if dist_.main and not args.no_progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=args.steps, initial=step, unit="step", dynamic_ncols=True)
+    t_start = time.time()
+    t_log = time.perf_counter()
+    n_log = 0
+    step_times = []
+    last_val = None
+    model.train()
+    try:
+        while step < args.steps and not stop["flag"]:
+            ts = time.perf_counter()
+            chunk = batcher.next()
+            inp, tgt = ds.gather(chunk.g, dev)
+            reset = torch.from_numpy(chunk.reset).to(dev)
+            out, h, c = train_model(inp, h, c, reset)
+            loss, parts = loss_fn(out, tgt, args.lam)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            h, c = h.detach(), c.detach()
+            step += 1
+            step_times.append(time.perf_counter() - ts)
+            n_log += chunk.g.size
+            if dist_.main and (step % args.log_every == 0 or step == args.steps):
+                dt = time.perf_counter() - t_log
+                rec = {"step": step, "loss": float(loss.detach()), **{k: float(v) for k, v in parts.items()},
+                       "windows_per_s": n_log * dist_.world / dt, "wall_s": time.time() - t_start}
+                metrics.write(json.dumps(rec) + "\n")
+                metrics.flush()
+                t_log, n_log = time.perf_counter(), 0
+                if bar is not None:
+                    pf = {"loss": f"{float(loss):.4f}", "w/s": f"{rec['windows_per_s']:.0f}"}
+                    if last_val:
+                        pf["val"] = f"{last_val['action']:.4f}"
+                    bar.set_postfix(pf)
+            if bar is not None:
+                bar.update(1)
+            if step % args.val_every == 0 or step == args.steps:
+                last_val = validate() or last_val
+                dist_.barrier()
+            if step % args.ckpt_every == 0:
+                save_last()
+            if args.max_minutes and time.time() - t_start > 60 * args.max_minutes:
+                log.info("--max-minutes reached at step %d", step)
+                break
+    finally:
+        for s_, hd in old_handlers.items():
+            signal.signal(s_, hd)
+        if bar is not None:
+            bar.close()
+        save_last()
+        if dist_.main and vds is None:  # no validation split: the last weights are the selection
+            _atomic_save({"model": model.state_dict(), "step": step, "val": None,
+                          "net": net_cfg.to_dict(), "config": run_cfg}, best_path)
+        if dist_.main:
+            st = np.array(step_times[5:] or step_times or [float("nan")])
+            summary = {"step": step, "steps_target": args.steps, "interrupted": step < args.steps,
+                       "best_val_action": best, "last_val": last_val,
+                       "wall_s_total": wall_before + time.time() - t_start,
+                       "s_per_step_median": float(np.median(st)),
+                       "windows_per_s": float(args.batch * args.seq_len * dist_.world / np.median(st)),
+                       "threads": threads, "device": str(dev)}
+            _write_json(os.path.join(args.out, "summary.json"), summary)
+            metrics.close()
+            if stop["flag"]:
+                log.info("interrupted at step %d; checkpoint written, continue with --resume", step)
+        dist_.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,62 @@
+import json
+import os
+
+import numpy as np
+import torch
+
+from geeco_models import train
+
+TINY = ["--res", "16", "--width", "0.25", "--hidden", "32", "--batch", "8", "--lr", "1e-3",
+        "--log-every", "1", "--val-every", "10", "--ckpt-every", "10", "--no-progress",
+        "--threads", "2"]
+
+
+def run(dataset_dir, out, steps, *extra):
+    argv = ["--data", dataset_dir, "--variant", "geeco-f", "--lambda", "1", "--steps", str(steps),
+            "--out", str(out), *TINY, *extra]
+    assert train.main(argv) == 0
+
+
+def losses(out):
+    recs = [json.loads(x) for x in open(os.path.join(out, "metrics.jsonl"))]
+    return [r["loss"] for r in recs if "loss" in r], [r["val"] for r in recs if "val" in r]
+
+
+def test_smoke_20_steps_lowers_loss(dataset_dir, tmp_path):
+    out = tmp_path / "run"
+    run(dataset_dir, out, 20)
+    tr, val = losses(out)
+    assert len(tr) == 20
+    assert np.mean(tr[-5:]) < 0.9 * np.mean(tr[:5]), tr
+    assert len(val) == 2 and val[-1]["total"] < val[0]["total"] * 1.05
+    cfg = json.load(open(out / "config.json"))
+    assert cfg["variant"] == "geeco-f" and cfg["lam"] == 1.0 and cfg["train_episodes"] == 8
+    assert len(cfg["skipped_episodes"]) == 3  # the corrupt ones of the fixture dataset
+    for f in ("last.pt", "best.pt", "streams_r0.pt", "summary.json"):
+        assert (out / f).exists(), f
+    s = json.load(open(out / "summary.json"))
+    assert s["step"] == 20 and not s["interrupted"] and s["windows_per_s"] > 0
+
+
+def test_resume_continues_exactly(dataset_dir, tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    run(dataset_dir, a, 12)
+    run(dataset_dir, b, 6)
+    run(dataset_dir, b, 12, "--resume")
+    wa = torch.load(a / "last.pt", weights_only=False)
+    wb = torch.load(b / "last.pt", weights_only=False)
+    assert wa["step"] == wb["step"] == 12
+    for k in wa["model"]:
+        assert torch.allclose(wa["model"][k], wb["model"][k], atol=1e-6), k
+    assert json.load(open(b / "config.json"))["resumed_from_steps"] == 6
+
+
+def test_resume_refuses_other_config(dataset_dir, tmp_path):
+    out = tmp_path / "c"
+    run(dataset_dir, out, 2)
+    try:
+        run(dataset_dir, out, 4, "--resume", "--seq-len", "2")
+    except SystemExit as e:
+        assert "seq_len" in str(e)
+    else:
+        raise AssertionError("resume with a different seq_len must fail")
