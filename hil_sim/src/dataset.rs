@@ -1,0 +1,365 @@
+//! The demonstration format of `docs/contracts.md` §1 and its verifying reader.
+//!
+//! A dataset is a folder with `meta.json` and one safetensors file per episode. `meta.json`
+//! records each finished episode's size and SHA-256, so a truncated or corrupt file is detected
+//! before anything in it is used: [`read_episode`] checks size, hash, then every tensor's dtype
+//! and shape, and returns a typed [`DatasetError`] instead of data on any mismatch.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use safetensors::{Dtype, SafeTensors};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::layout::TaskSpec;
+
+pub const FORMAT: &str = "geeco-demos";
+pub const VERSION: u32 = 1;
+pub const META_FILE: &str = "meta.json";
+pub const EPISODE_DIR: &str = "episodes";
+
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: not valid dataset metadata: {source}")]
+    Meta {
+        path: PathBuf,
+        source: serde_json::Error,
+    },
+    #[error("{path}: format '{format}' version {version}, expected '{FORMAT}' version {VERSION}")]
+    Format {
+        path: PathBuf,
+        format: String,
+        version: u32,
+    },
+    #[error("{path}: {found} bytes, meta.json says {expected} (truncated or replaced)")]
+    Size {
+        path: PathBuf,
+        expected: u64,
+        found: u64,
+    },
+    #[error("{path}: SHA-256 {found}, meta.json says {expected} (corrupt)")]
+    Hash {
+        path: PathBuf,
+        expected: String,
+        found: String,
+    },
+    #[error("{path}: not a readable safetensors file: {source}")]
+    Safetensors {
+        path: PathBuf,
+        source: safetensors::SafeTensorError,
+    },
+    #[error("{path}: tensor '{name}' is {found}, expected {expected}")]
+    Tensor {
+        path: PathBuf,
+        name: &'static str,
+        expected: String,
+        found: String,
+    },
+    #[error("{dir} holds a dataset of {found}, this run asks for {expected}: use another folder")]
+    Mismatch {
+        dir: PathBuf,
+        expected: String,
+        found: String,
+    },
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
+    move |source| DatasetError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Train / validation / test membership (2 : 1 : 1, balanced per task).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    Train,
+    Val,
+    Test,
+}
+
+impl Split {
+    /// Split of the `group`-th layout: groups cycle train, train, val, test. Each group holds
+    /// every task once, so each task is split 2 : 1 : 1 as well.
+    pub fn of_group(group: u64) -> Self {
+        match group % 4 {
+            0 | 1 => Split::Train,
+            2 => Split::Val,
+            _ => Split::Test,
+        }
+    }
+}
+
+/// One finished episode, as listed in `meta.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeEntry {
+    pub index: u64,
+    /// Path relative to the dataset folder.
+    pub file: String,
+    /// Layout seed: `EpisodeSpec::with_task(scenario, seed, task)` rebuilds the episode.
+    pub seed: u64,
+    /// Layout group: the episodes of one group share a layout (when the expert succeeded on
+    /// its first try) and a split.
+    pub layout: u64,
+    pub task: TaskSpec,
+    pub split: Split,
+    pub bytes: u64,
+    pub sha256: String,
+    pub success: bool,
+}
+
+/// `meta.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Meta {
+    pub format: String,
+    pub version: u32,
+    pub scenario: String,
+    pub res: usize,
+    pub steps: u32,
+    pub seed: u64,
+    pub episodes: Vec<EpisodeEntry>,
+}
+
+impl Meta {
+    pub fn new(scenario: &str, res: usize, steps: u32, seed: u64) -> Self {
+        Self {
+            format: FORMAT.into(),
+            version: VERSION,
+            scenario: scenario.into(),
+            res,
+            steps,
+            seed,
+            episodes: Vec::new(),
+        }
+    }
+
+    /// "scenario S, R px, T steps, seed X": what must match to resume into a folder.
+    pub fn identity(&self) -> String {
+        format!(
+            "scenario {}, {} px, {} steps, seed {}",
+            self.scenario, self.res, self.steps, self.seed
+        )
+    }
+
+    /// Reads and checks `DIR/meta.json`.
+    pub fn load(dir: &Path) -> Result<Self, DatasetError> {
+        let path = dir.join(META_FILE);
+        let text = std::fs::read_to_string(&path).map_err(io_err(&path))?;
+        let meta: Meta = serde_json::from_str(&text).map_err(|source| DatasetError::Meta {
+            path: path.clone(),
+            source,
+        })?;
+        if meta.format != FORMAT || meta.version != VERSION {
+            return Err(DatasetError::Format {
+                path,
+                format: meta.format,
+                version: meta.version,
+            });
+        }
+        Ok(meta)
+    }
+
+    /// Writes `DIR/meta.json` atomically (temporary file, then rename), so an interrupted run
+    /// never leaves a half-written index behind.
+    pub fn store(&self, dir: &Path) -> Result<(), DatasetError> {
+        let path = dir.join(META_FILE);
+        let tmp = dir.join(format!("{META_FILE}.tmp"));
+        let text = serde_json::to_string_pretty(self).expect("metadata always serialises");
+        std::fs::write(&tmp, text).map_err(io_err(&tmp))?;
+        std::fs::rename(&tmp, &path).map_err(io_err(&path))
+    }
+}
+
+/// Relative file name of episode `index`.
+pub fn episode_file(index: u64) -> String {
+    format!("{EPISODE_DIR}/ep_{index:06}.safetensors")
+}
+
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// The tensors of one episode, decoded.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeData {
+    pub steps: usize,
+    pub res: usize,
+    /// [T, R, R, 3], row 0 = top.
+    pub rgb: Vec<u8>,
+    pub joints: Vec<[f32; 7]>,
+    pub cmd: Vec<[f32; 4]>,
+    pub grip_class: Vec<i64>,
+    pub ee: Vec<[f32; 3]>,
+    pub obj: Vec<[f32; 3]>,
+    pub goal: Vec<[f32; 3]>,
+    pub finger: Vec<[f32; 2]>,
+}
+
+impl EpisodeData {
+    pub fn with_capacity(steps: usize, res: usize) -> Self {
+        Self {
+            steps: 0,
+            res,
+            rgb: Vec::with_capacity(steps * res * res * 3),
+            joints: Vec::with_capacity(steps),
+            cmd: Vec::with_capacity(steps),
+            grip_class: Vec::with_capacity(steps),
+            ee: Vec::with_capacity(steps),
+            obj: Vec::with_capacity(steps),
+            goal: Vec::with_capacity(steps),
+            finger: Vec::with_capacity(steps),
+        }
+    }
+
+    /// The safetensors encoding, with `metadata` in the file header.
+    pub fn to_safetensors(&self, metadata: HashMap<String, String>) -> Vec<u8> {
+        use safetensors::tensor::TensorView;
+        let (t, r) = (self.steps, self.res);
+        let f32s =
+            |rows: &[f32]| -> Vec<u8> { rows.iter().flat_map(|v| v.to_le_bytes()).collect() };
+        let joints = f32s(self.joints.as_flattened());
+        let cmd = f32s(self.cmd.as_flattened());
+        let ee = f32s(self.ee.as_flattened());
+        let obj = f32s(self.obj.as_flattened());
+        let goal = f32s(self.goal.as_flattened());
+        let finger = f32s(self.finger.as_flattened());
+        let grip: Vec<u8> = self
+            .grip_class
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        fn view(dtype: Dtype, shape: Vec<usize>, data: &[u8]) -> TensorView<'_> {
+            TensorView::new(dtype, shape, data).expect("shapes match the buffers by construction")
+        }
+        let tensors = [
+            ("rgb", view(Dtype::U8, vec![t, r, r, 3], &self.rgb)),
+            ("joints", view(Dtype::F32, vec![t, 7], &joints)),
+            ("cmd", view(Dtype::F32, vec![t, 4], &cmd)),
+            ("grip_class", view(Dtype::I64, vec![t], &grip)),
+            ("ee", view(Dtype::F32, vec![t, 3], &ee)),
+            ("obj", view(Dtype::F32, vec![t, 3], &obj)),
+            ("goal", view(Dtype::F32, vec![t, 3], &goal)),
+            ("finger", view(Dtype::F32, vec![t, 2], &finger)),
+        ];
+        safetensors::serialize(tensors, Some(metadata)).expect("valid tensors always serialise")
+    }
+}
+
+fn tensor<'a>(
+    st: &SafeTensors<'a>,
+    path: &Path,
+    name: &'static str,
+    dtype: Dtype,
+    shape: &[usize],
+) -> Result<&'a [u8], DatasetError> {
+    let bad = |found: String| DatasetError::Tensor {
+        path: path.to_path_buf(),
+        name,
+        expected: format!("{dtype:?} {shape:?}"),
+        found,
+    };
+    let view = st.tensor(name).map_err(|_| bad("missing".into()))?;
+    if view.dtype() != dtype || view.shape() != shape {
+        return Err(bad(format!("{:?} {:?}", view.dtype(), view.shape())));
+    }
+    Ok(view.data())
+}
+
+fn rows<const N: usize>(bytes: &[u8]) -> Vec<[f32; N]> {
+    bytes
+        .chunks_exact(4 * N)
+        .map(|row| {
+            std::array::from_fn(|i| {
+                f32::from_le_bytes(row[4 * i..4 * i + 4].try_into().expect("4 bytes"))
+            })
+        })
+        .collect()
+}
+
+/// Checks an episode file's size and hash against its entry; returns its bytes.
+pub fn verified_bytes(dir: &Path, entry: &EpisodeEntry) -> Result<Vec<u8>, DatasetError> {
+    let path = dir.join(&entry.file);
+    let bytes = std::fs::read(&path).map_err(io_err(&path))?;
+    if bytes.len() as u64 != entry.bytes {
+        return Err(DatasetError::Size {
+            path,
+            expected: entry.bytes,
+            found: bytes.len() as u64,
+        });
+    }
+    let found = sha256_hex(&bytes);
+    if found != entry.sha256 {
+        return Err(DatasetError::Hash {
+            path,
+            expected: entry.sha256.clone(),
+            found,
+        });
+    }
+    Ok(bytes)
+}
+
+/// Reads one episode after verifying it completely.
+pub fn read_episode(
+    dir: &Path,
+    meta: &Meta,
+    entry: &EpisodeEntry,
+) -> Result<EpisodeData, DatasetError> {
+    let path = dir.join(&entry.file);
+    let bytes = verified_bytes(dir, entry)?;
+    let st = SafeTensors::deserialize(&bytes).map_err(|source| DatasetError::Safetensors {
+        path: path.clone(),
+        source,
+    })?;
+    let (t, r) = (meta.steps as usize, meta.res);
+    let rgb = tensor(&st, &path, "rgb", Dtype::U8, &[t, r, r, 3])?.to_vec();
+    let grip_class = tensor(&st, &path, "grip_class", Dtype::I64, &[t])?
+        .chunks_exact(8)
+        .map(|b| i64::from_le_bytes(b.try_into().expect("8 bytes")))
+        .collect();
+    Ok(EpisodeData {
+        steps: t,
+        res: r,
+        rgb,
+        joints: rows(tensor(&st, &path, "joints", Dtype::F32, &[t, 7])?),
+        cmd: rows(tensor(&st, &path, "cmd", Dtype::F32, &[t, 4])?),
+        grip_class,
+        ee: rows(tensor(&st, &path, "ee", Dtype::F32, &[t, 3])?),
+        obj: rows(tensor(&st, &path, "obj", Dtype::F32, &[t, 3])?),
+        goal: rows(tensor(&st, &path, "goal", Dtype::F32, &[t, 3])?),
+        finger: rows(tensor(&st, &path, "finger", Dtype::F32, &[t, 2])?),
+    })
+}
+
+/// Outcome of verifying a whole dataset.
+#[derive(Debug)]
+pub struct Verification {
+    pub meta: Meta,
+    /// Indices of episodes that read back completely.
+    pub good: Vec<u64>,
+    /// Episodes that failed, with the reason; never read.
+    pub bad: Vec<(u64, DatasetError)>,
+}
+
+/// Reads every episode of `dir` and sorts them into good and bad.
+pub fn verify(dir: &Path) -> Result<Verification, DatasetError> {
+    let meta = Meta::load(dir)?;
+    let mut good = Vec::new();
+    let mut bad = Vec::new();
+    for entry in &meta.episodes {
+        match read_episode(dir, &meta, entry) {
+            Ok(_) => good.push(entry.index),
+            Err(e) => bad.push((entry.index, e)),
+        }
+    }
+    Ok(Verification { meta, good, bad })
+}

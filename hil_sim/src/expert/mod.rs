@@ -1,0 +1,68 @@
+//! The scripted expert (facts §4): proportional control towards a phase target,
+//! `(dx, dy, dz) = 6 (target - grip site)`, sent unclipped (the control interface clips); the
+//! recorder stores it as sent.
+//!
+//! The expert reads ground truth ([`Truth`]); it is the demonstrator, never the controller.
+
+mod pick_place;
+mod push;
+
+use crate::control::{Action, Gripper};
+use crate::geometry::TABLE_Z;
+use crate::scenario::{Kit, Skill};
+use crate::sim::Truth;
+
+/// Proportional gain from position error (m) to command units.
+pub const GAIN: f64 = 6.0;
+/// Lowest grip-site height over the table at which the fingertips stay clear of it.
+const MIN_GRASP_HEIGHT: f64 = 0.022;
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+fn norm(v: [f64; 3]) -> f64 {
+    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+}
+
+fn toward(target: [f64; 3], ee: [f64; 3], grip: Gripper) -> Action {
+    Action::new(sub(target, ee).map(|e| GAIN * e), grip)
+}
+
+/// Height of the grip site that holds an object at `obj`: its centre, but never so low that
+/// the fingertips (1.85 cm below the grip site) touch the table.
+fn grip_height(obj: [f64; 3]) -> f64 {
+    obj[2].max(TABLE_Z + MIN_GRASP_HEIGHT)
+}
+
+/// A scripted expert for one episode.
+#[derive(Debug, Clone)]
+pub enum Expert {
+    PickPlace(pick_place::PickPlace),
+    Push(push::Push),
+}
+
+impl Expert {
+    pub fn new(kit: &Kit) -> Self {
+        match kit.skill {
+            Skill::PickPlace => Expert::PickPlace(pick_place::PickPlace::default()),
+            Skill::Push => Expert::Push(push::Push::default()),
+        }
+    }
+
+    /// The command for the current state; advances the phase first when its goal is met.
+    pub fn act(&mut self, t: &Truth) -> Action {
+        match self {
+            Expert::PickPlace(e) => e.act(t),
+            Expert::Push(e) => e.act(t),
+        }
+    }
+
+    /// Short name of the current phase, for logs.
+    pub fn phase_name(&self) -> &'static str {
+        match self {
+            Expert::PickPlace(e) => e.phase_name(),
+            Expert::Push(e) => e.phase_name(),
+        }
+    }
+}

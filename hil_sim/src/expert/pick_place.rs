@@ -1,0 +1,142 @@
+//! Pick-and-place: approach above, descend, close, lift, carry over the goal, drop, idle.
+
+use super::{grip_height, norm, sub, toward};
+use crate::control::{Action, Gripper};
+use crate::sim::Truth;
+
+const APPROACH_HEIGHT: f64 = 0.05;
+const APPROACH_TOL: f64 = 0.005;
+const DESCEND_TOL: f64 = 0.002;
+const LIFT_HEIGHT: f64 = 0.05;
+const LIFT_TOL: f64 = 0.01;
+const CARRY_HEIGHT: f64 = 0.175;
+const CARRY_TOL: f64 = 0.01;
+const CLOSE_MIN_STEPS: u32 = 2;
+const CLOSE_MAX_STEPS: u32 = 10;
+/// Fingers count as stopped when their opening changed less than this in one step, m.
+const CLOSE_STILL: f64 = 0.0005;
+/// The fingers have let go once open this far, m.
+const RELEASE_OPENING: f64 = 0.035;
+const RELEASE_MAX_STEPS: u32 = 3;
+const IDLE_STEPS: u32 = 10;
+
+/// Phases, in order.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+enum Phase {
+    /// 5 cm above the object, gripper open, until within 5 mm.
+    #[default]
+    Approach,
+    /// Down onto the object until within 2 mm.
+    Descend,
+    /// Close until the fingers stop moving.
+    Close { steps: u32, last_opening: f64 },
+    /// Up by 5 cm from where the grasp was made, until within 1 cm.
+    Lift { target: [f64; 3] },
+    /// Over the goal at its height + 17.5 cm, until within 1 cm.
+    Carry,
+    /// Open until the fingers have let go.
+    Release { steps: u32 },
+    /// Stay still for ten steps.
+    Idle { steps: u32 },
+    /// No-ops to the end of the episode.
+    Done,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct PickPlace {
+    phase: Phase,
+}
+
+fn opening(t: &Truth) -> f64 {
+    (t.finger[0] + t.finger[1]) / 2.0
+}
+
+impl PickPlace {
+    pub fn phase_name(&self) -> &'static str {
+        match self.phase {
+            Phase::Approach => "approach",
+            Phase::Descend => "descend",
+            Phase::Close { .. } => "close",
+            Phase::Lift { .. } => "lift",
+            Phase::Carry => "carry",
+            Phase::Release { .. } => "release",
+            Phase::Idle { .. } => "idle",
+            Phase::Done => "done",
+        }
+    }
+
+    pub fn act(&mut self, t: &Truth) -> Action {
+        loop {
+            let grasp = [t.obj[0], t.obj[1], grip_height(t.obj)];
+            match self.phase {
+                Phase::Approach => {
+                    let target = [grasp[0], grasp[1], grasp[2] + APPROACH_HEIGHT];
+                    if norm(sub(target, t.ee)) < APPROACH_TOL {
+                        self.phase = Phase::Descend;
+                        continue;
+                    }
+                    return toward(target, t.ee, Gripper::Open);
+                }
+                Phase::Descend => {
+                    if norm(sub(grasp, t.ee)) < DESCEND_TOL {
+                        self.phase = Phase::Close {
+                            steps: 0,
+                            last_opening: opening(t),
+                        };
+                        continue;
+                    }
+                    return toward(grasp, t.ee, Gripper::Open);
+                }
+                Phase::Close {
+                    steps,
+                    last_opening,
+                } => {
+                    let still = (last_opening - opening(t)).abs() < CLOSE_STILL;
+                    if steps >= CLOSE_MAX_STEPS || (steps >= CLOSE_MIN_STEPS && still) {
+                        self.phase = Phase::Lift {
+                            target: [t.ee[0], t.ee[1], t.ee[2] + LIFT_HEIGHT],
+                        };
+                        continue;
+                    }
+                    self.phase = Phase::Close {
+                        steps: steps + 1,
+                        last_opening: opening(t),
+                    };
+                    return toward(grasp, t.ee, Gripper::Close);
+                }
+                Phase::Lift { target } => {
+                    if norm(sub(target, t.ee)) < LIFT_TOL {
+                        self.phase = Phase::Carry;
+                        continue;
+                    }
+                    return toward(target, t.ee, Gripper::Close);
+                }
+                Phase::Carry => {
+                    let target = [t.goal[0], t.goal[1], t.goal[2] + CARRY_HEIGHT];
+                    if norm(sub(target, t.ee)) < CARRY_TOL {
+                        self.phase = Phase::Release { steps: 0 };
+                        continue;
+                    }
+                    return toward(target, t.ee, Gripper::Close);
+                }
+                Phase::Release { steps } => {
+                    if steps >= RELEASE_MAX_STEPS || (steps > 0 && opening(t) > RELEASE_OPENING) {
+                        self.phase = Phase::Idle { steps: 0 };
+                        continue;
+                    }
+                    self.phase = Phase::Release { steps: steps + 1 };
+                    return Action::new([0.0; 3], Gripper::Open);
+                }
+                Phase::Idle { steps } => {
+                    if steps >= IDLE_STEPS {
+                        self.phase = Phase::Done;
+                        continue;
+                    }
+                    self.phase = Phase::Idle { steps: steps + 1 };
+                    return Action::NOOP;
+                }
+                Phase::Done => return Action::NOOP,
+            }
+        }
+    }
+}

@@ -1,0 +1,193 @@
+//! Pushing: line up 10 cm behind the object on the far side from the goal, fingers closed, push
+//! along one axis, then along the other if still needed (facts §4).
+//!
+//! The order of the two legs is planned once at the start: x first, unless the other object
+//! sits where the gripper would land or in the swept path, then y first. The push itself is
+//! slowed to half speed, since at full speed the fingers bat the cube away.
+
+use super::{grip_height, norm, sub, toward};
+use crate::control::{Action, Gripper};
+use crate::geometry::{CUBE_HALF, FINGER_HALF, FINGER_OFFSET};
+use crate::sim::Truth;
+
+const BEHIND: f64 = 0.10;
+/// Height above pushing height for moves between legs: the fingertips clear the cube's top.
+const CLEARANCE: f64 = 0.06;
+/// Waypoints above the object only need to be roughly reached: the next phase corrects.
+const WAYPOINT_TOL: f64 = 0.02;
+const POSE_TOL: f64 = 0.01;
+/// An axis needs no push when the object is this close to the goal along it.
+const AXIS_TOL: f64 = 0.015;
+/// Largest command (units per axis) while pushing.
+const PUSH_SPEED: f64 = 0.5;
+/// How far the gripper backs off along the finished leg before rising.
+const RETREAT: f64 = 0.03;
+/// Half-extents of the closed fingers' contact block along x and y (world, gripper down).
+const CLOSED_HALF: [f64; 2] = [FINGER_HALF[2], FINGER_OFFSET + FINGER_HALF[1]];
+/// Clearance an obstacle needs from a leg's swept corridor (object + gripper + margin).
+const CORRIDOR_HALF: f64 = CUBE_HALF + CUBE_HALF + 0.015;
+const CORRIDOR_END: f64 = 0.045;
+
+/// Phases of one leg, in order. `dir` is the sign of the push along the leg's axis, fixed when
+/// the leg starts, so the gripper never crosses to the far side of an object that overshot.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+enum Phase {
+    /// Choose the leg order.
+    #[default]
+    Plan,
+    /// Above the point behind the object.
+    Above { leg: usize },
+    /// Down to pushing height there.
+    Down { leg: usize, dir: f64 },
+    /// Push until the object is level with the goal along the axis.
+    Push { leg: usize, dir: f64 },
+    /// Back off and up, clear of the object, before the next leg.
+    Retreat {
+        leg: usize,
+        dir: f64,
+        from: [f64; 3],
+    },
+    /// Hold still, fingers closed.
+    Done,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct Push {
+    phase: Phase,
+    /// Axes in the order they are pushed.
+    order: [usize; 2],
+}
+
+/// Sign of the push along `axis` that brings the object towards the goal.
+fn push_dir(obj: [f64; 3], goal: [f64; 3], axis: usize) -> f64 {
+    if goal[axis] >= obj[axis] {
+        1.0
+    } else {
+        -1.0
+    }
+}
+
+/// Whether pushing along `order` keeps clear of `other` (landing points and swept corridors).
+fn clear_plan(t: &Truth, other: [f64; 3], order: [usize; 2]) -> bool {
+    let mut obj = t.obj;
+    for axis in order {
+        if (t.goal[axis] - obj[axis]).abs() <= AXIS_TOL {
+            continue;
+        }
+        let across = 1 - axis;
+        let dir = push_dir(obj, t.goal, axis);
+        let start = obj[axis] - dir * BEHIND;
+        let end = t.goal[axis] + dir * CUBE_HALF;
+        let (lo, hi) = (start.min(end) - CORRIDOR_END, start.max(end) + CORRIDOR_END);
+        if (other[across] - obj[across]).abs() < CORRIDOR_HALF && (lo..=hi).contains(&other[axis]) {
+            return false;
+        }
+        obj[axis] = t.goal[axis];
+    }
+    true
+}
+
+impl Push {
+    pub fn phase_name(&self) -> &'static str {
+        match self.phase {
+            Phase::Plan => "plan",
+            Phase::Above { .. } => "above",
+            Phase::Down { .. } => "down",
+            Phase::Push { .. } => "push",
+            Phase::Retreat { .. } => "retreat",
+            Phase::Done => "done",
+        }
+    }
+
+    /// The first leg at or after `from` whose axis still needs pushing.
+    fn next_leg(&self, t: &Truth, from: usize) -> Option<usize> {
+        (from..2).find(|&leg| (t.goal[self.order[leg]] - t.obj[self.order[leg]]).abs() > AXIS_TOL)
+    }
+
+    /// Where the gripper lines up for a push along `axis` in direction `dir`, at height `z`.
+    fn behind(t: &Truth, axis: usize, dir: f64, z: f64) -> [f64; 3] {
+        let mut p = [t.obj[0], t.obj[1], z];
+        p[axis] -= dir * BEHIND;
+        p
+    }
+
+    pub fn act(&mut self, t: &Truth) -> Action {
+        loop {
+            let z = grip_height(t.obj);
+            match self.phase {
+                Phase::Plan => {
+                    self.order = match t.other {
+                        Some(other)
+                            if !clear_plan(t, other, [0, 1]) && clear_plan(t, other, [1, 0]) =>
+                        {
+                            [1, 0]
+                        }
+                        _ => [0, 1],
+                    };
+                    self.phase = Phase::Above { leg: 0 };
+                }
+                Phase::Above { leg } => {
+                    let Some(leg) = self.next_leg(t, leg) else {
+                        self.phase = Phase::Done;
+                        continue;
+                    };
+                    let axis = self.order[leg];
+                    let dir = push_dir(t.obj, t.goal, axis);
+                    let target = Self::behind(t, axis, dir, z + CLEARANCE);
+                    if norm(sub(target, t.ee)) < WAYPOINT_TOL {
+                        self.phase = Phase::Down { leg, dir };
+                        continue;
+                    }
+                    self.phase = Phase::Above { leg };
+                    return toward(target, t.ee, Gripper::Close);
+                }
+                Phase::Down { leg, dir } => {
+                    let target = Self::behind(t, self.order[leg], dir, z);
+                    if norm(sub(target, t.ee)) < POSE_TOL {
+                        self.phase = Phase::Push { leg, dir };
+                        continue;
+                    }
+                    return toward(target, t.ee, Gripper::Close);
+                }
+                Phase::Push { leg, dir } => {
+                    let axis = self.order[leg];
+                    if dir * (t.goal[axis] - t.obj[axis]) < AXIS_TOL / 2.0 {
+                        self.phase = match self.next_leg(t, leg + 1) {
+                            Some(_) => Phase::Retreat {
+                                leg,
+                                dir,
+                                from: t.ee,
+                            },
+                            None => Phase::Done,
+                        };
+                        continue;
+                    }
+                    // Stop the fingers where the object's centre meets the goal; stay centred
+                    // on the object across the push so it does not slip sideways.
+                    let mut target = [t.obj[0], t.obj[1], z];
+                    target[axis] = t.goal[axis] - dir * (CUBE_HALF + CLOSED_HALF[axis]);
+                    return capped(toward(target, t.ee, Gripper::Close), PUSH_SPEED);
+                }
+                Phase::Retreat { leg, dir, from } => {
+                    let mut target = [from[0], from[1], z + CLEARANCE];
+                    target[self.order[leg]] -= dir * RETREAT;
+                    if norm(sub(target, t.ee)) < WAYPOINT_TOL {
+                        self.phase = Phase::Above { leg: leg + 1 };
+                        continue;
+                    }
+                    return toward(target, t.ee, Gripper::Close);
+                }
+                Phase::Done => return Action::new([0.0; 3], Gripper::Close),
+            }
+        }
+    }
+}
+
+/// Scales a command down so that no axis exceeds `max` units.
+fn capped(mut a: Action, max: f64) -> Action {
+    let peak = a.delta.iter().fold(0.0_f64, |m, d| m.max(d.abs()));
+    if peak > max {
+        a.delta = a.delta.map(|d| d * max / peak);
+    }
+    a
+}

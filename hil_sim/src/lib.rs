@@ -1,0 +1,30 @@
+//! `hil_sim`: the MuJoCo process that stands in for the Fetch robot.
+//!
+//! | module | what |
+//! | --- | --- |
+//! | [`geometry`] | every figure of scene and robot (facts §1-§3) |
+//! | [`scenario`], [`layout`], [`rng`] | what each scenario holds; seeded layouts and tasks |
+//! | [`scene`] | MJCF generation |
+//! | [`control`], [`sim`] | the control interface and the physics |
+//! | [`camera`] | offscreen frames from `external_camera_1` |
+//! | [`expert`], [`metrics`], [`episode`] | scripted expert, success metrics, episode runner |
+//! | [`dataset`], [`recorder`] | demonstration files (docs/contracts.md §1): reader and writer |
+//! | [`server`] | serving episodes to the controller over iceoryx2 |
+//! | [`bench`] | render, physics and recorder timings |
+
+pub mod bench;
+pub mod camera;
+pub mod control;
+pub mod dataset;
+pub mod episode;
+pub mod error;
+pub mod expert;
+pub mod geometry;
+pub mod layout;
+pub mod metrics;
+pub mod recorder;
+pub mod rng;
+pub mod scenario;
+pub mod scene;
+pub mod server;
+pub mod sim;

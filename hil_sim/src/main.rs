@@ -1,0 +1,317 @@
+//! `hil_sim`: the MuJoCo stand-in for the Fetch robot. See `hil_sim --help`.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+use hil_sim::bench::{recorder_throughput, time_resolution, BENCH_RES};
+use hil_sim::camera::{check_res, write_png, Camera};
+use hil_sim::dataset::verify;
+use hil_sim::episode::{run_expert, EVAL_STEPS, RECORD_STEPS};
+use hil_sim::error::{Result, SimError};
+use hil_sim::expert::Expert;
+use hil_sim::layout::EpisodeSpec;
+use hil_sim::metrics::{Report, Tally};
+use hil_sim::recorder::{record, RecordConfig};
+use hil_sim::rng::derive_seed;
+use hil_sim::scenario::{parse_scenario, Scenario};
+use hil_sim::server::{serve, Mode, ServeConfig};
+use hil_sim::sim::Sim;
+
+#[derive(Parser)]
+#[command(version, about = "MuJoCo stand-in for the Fetch robot: scenes, scripted expert, demonstrations, serving", long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+fn parse_res(s: &str) -> std::result::Result<usize, String> {
+    let res: usize = s.parse().map_err(|_| format!("'{s}' is not a number"))?;
+    check_res(res).map_err(|e| e.to_string())
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the scripted expert and print reach / pick / place (or push) rates with 95 % CIs.
+    Expert {
+        /// Scenario: goal1cube1, goal2cube2-pick, goal2cube2-push, fg-clutter, bg-prisma, nut-on-cone, ball-in-cup.
+        #[arg(long, value_parser = parse_scenario)]
+        scenario: Scenario,
+        #[arg(long, default_value_t = 200)]
+        episodes: u32,
+        /// Episode k uses the layout seed derived from (seed, k).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Commands per episode (100 as when recording, 200 as when evaluating a controller).
+        #[arg(long, default_value_t = RECORD_STEPS)]
+        steps: u32,
+        /// Also write the rates as the evaluation report's JSON.
+        #[arg(long)]
+        report: Option<PathBuf>,
+    },
+    /// Record expert demonstrations (docs/contracts.md §1); resumes an interrupted run in DIR.
+    Record {
+        #[arg(long, value_parser = parse_scenario)]
+        scenario: Scenario,
+        #[arg(long)]
+        episodes: u64,
+        /// Frame size in pixels: 16, 64, 128 or 256.
+        #[arg(long, default_value = "64", value_parser = parse_res)]
+        res: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value_t = RECORD_STEPS)]
+        steps: u32,
+        /// Dataset folder (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Check every episode of a dataset (size, SHA-256, tensors); exits 1 if any is bad.
+    Verify { dir: PathBuf },
+    /// Render one camera frame of a scenario to a PNG file.
+    Snapshot {
+        #[arg(long, value_parser = parse_scenario)]
+        scenario: Scenario,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value = "256", value_parser = parse_res)]
+        res: usize,
+        /// Let the expert run this many steps first.
+        #[arg(long, default_value_t = 0)]
+        steps: u32,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Print render ms/frame and physics ms/step at 64, 128 and 256 px, and recorder episodes/s.
+    Bench {
+        #[arg(long, default_value = "goal2cube2-pick", value_parser = parse_scenario)]
+        scenario: Scenario,
+        /// Frames timed per resolution.
+        #[arg(long, default_value_t = 300)]
+        frames: u32,
+        /// Episodes recorded (at 64 px) to time the recorder.
+        #[arg(long, default_value_t = 8)]
+        record_episodes: u64,
+    },
+    /// Serve episodes to the controller over iceoryx2 (task, frames, commands, status).
+    Serve {
+        #[arg(long, value_parser = parse_scenario)]
+        scenario: Scenario,
+        /// realtime: wall-clock 25 Hz; lockstep: wait for each command.
+        #[arg(long, value_enum, default_value_t = Mode::Lockstep)]
+        mode: Mode,
+        #[arg(long, default_value = "64", value_parser = parse_res)]
+        res: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value_t = 1)]
+        episodes: u32,
+        #[arg(long, default_value_t = EVAL_STEPS)]
+        steps: u32,
+        /// Service-name prefix; controller and robot must use the same.
+        #[arg(long, default_value = "geeco")]
+        instance: String,
+        /// realtime: stop the arm after this many ms without a valid command.
+        #[arg(long, default_value_t = 200)]
+        stop_after_ms: u64,
+        /// lockstep: give up an episode after this many ms without a valid command.
+        #[arg(long, default_value_t = 10_000)]
+        command_timeout_ms: u64,
+        /// Also write the per-episode results and rates as JSON.
+        #[arg(long)]
+        report: Option<PathBuf>,
+    },
+}
+
+fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
+    let text = serde_json::to_string_pretty(value).map_err(|source| SimError::Json {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    std::fs::write(path, text + "\n").map_err(SimError::io(path))
+}
+
+fn run_expert_cmd(
+    scenario: Scenario,
+    episodes: u32,
+    seed: u64,
+    steps: u32,
+    report: Option<PathBuf>,
+) -> Result<()> {
+    let mut sim = Sim::new(scenario)?;
+    let mut tally = Tally::default();
+    for k in 0..episodes {
+        let spec = EpisodeSpec::from_seed(scenario, derive_seed(seed, &[k as u64]));
+        tally.add(&run_expert(&mut sim, &spec, steps, |_, _, _| Ok(()))?);
+    }
+    let skill = sim.kit().skill;
+    println!("expert on {scenario}: {episodes} episodes of {steps} steps, seed {seed}");
+    for (name, rate) in tally.rates(skill) {
+        println!("  {name:<6} {rate}");
+    }
+    if let Some(path) = report {
+        write_json(
+            &path,
+            &Report::new(scenario.name(), seed, steps, skill, &tally),
+        )?;
+    }
+    Ok(())
+}
+
+fn run_snapshot(scenario: Scenario, seed: u64, res: usize, steps: u32, out: PathBuf) -> Result<()> {
+    let mut sim = Sim::new(scenario)?;
+    sim.reset(&EpisodeSpec::from_seed(scenario, seed));
+    let mut expert = Expert::new(sim.kit());
+    for _ in 0..steps {
+        let action = expert.act(&sim.truth());
+        sim.step(&action);
+    }
+    let mut cam = Camera::new(&sim, res)?;
+    let rgb = cam.render(&mut sim)?.to_vec();
+    write_png(&out, &rgb, res)?;
+    println!(
+        "{}: {scenario}, seed {seed}, after {steps} expert steps (phase: {})",
+        out.display(),
+        expert.phase_name()
+    );
+    Ok(())
+}
+
+fn run_bench(scenario: Scenario, frames: u32, record_episodes: u64) -> Result<()> {
+    println!("bench on {scenario} ({frames} frames per resolution, expert motion)");
+    println!(
+        "  {:>5}  {:>14}  {:>18}",
+        "res", "render ms/frame", "physics ms/step"
+    );
+    for res in BENCH_RES {
+        let t = time_resolution(scenario, res, frames)?;
+        println!(
+            "  {:>5}  {:>14.3}  {:>18.3}",
+            t.res,
+            t.render.as_secs_f64() * 1e3,
+            t.physics_step.as_secs_f64() * 1e3
+        );
+    }
+    println!("  (one step = 20 physics substeps of 2 ms + forward kinematics)");
+    let eps = recorder_throughput(scenario, 64, record_episodes)?;
+    println!(
+        "  recorder at 64 px: {eps:.2} episodes/s ({:.0} steps/s)",
+        eps * RECORD_STEPS as f64
+    );
+    Ok(())
+}
+
+fn run_verify(dir: PathBuf) -> Result<bool> {
+    let v = verify(&dir)?;
+    for (index, err) in &v.bad {
+        eprintln!("episode {index}: {err}");
+    }
+    println!(
+        "{}: {} of {} episodes verified, {} bad",
+        dir.display(),
+        v.good.len(),
+        v.meta.episodes.len(),
+        v.bad.len()
+    );
+    Ok(v.bad.is_empty())
+}
+
+fn run(cli: Cli) -> Result<bool> {
+    match cli.command {
+        Command::Expert {
+            scenario,
+            episodes,
+            seed,
+            steps,
+            report,
+        } => run_expert_cmd(scenario, episodes, seed, steps, report)?,
+        Command::Record {
+            scenario,
+            episodes,
+            res,
+            seed,
+            steps,
+            out,
+            quiet,
+        } => {
+            let cfg = RecordConfig {
+                scenario,
+                episodes,
+                res,
+                steps,
+                seed,
+                out,
+                progress: !quiet,
+            };
+            let s = record(&cfg)?;
+            println!(
+                "{}: {} recorded ({} repaired), {} already there, {} expert failures kept, {} retries, {:.1} s",
+                cfg.out.display(),
+                s.recorded,
+                s.repaired,
+                s.kept,
+                s.failures,
+                s.retries,
+                s.elapsed.as_secs_f64()
+            );
+        }
+        Command::Verify { dir } => return run_verify(dir),
+        Command::Snapshot {
+            scenario,
+            seed,
+            res,
+            steps,
+            out,
+        } => run_snapshot(scenario, seed, res, steps, out)?,
+        Command::Bench {
+            scenario,
+            frames,
+            record_episodes,
+        } => run_bench(scenario, frames, record_episodes)?,
+        Command::Serve {
+            scenario,
+            mode,
+            res,
+            seed,
+            episodes,
+            steps,
+            instance,
+            stop_after_ms,
+            command_timeout_ms,
+            report,
+        } => {
+            let cfg = ServeConfig {
+                scenario,
+                mode,
+                res,
+                seed,
+                episodes,
+                steps,
+                instance,
+                stop_after: std::time::Duration::from_millis(stop_after_ms),
+                command_timeout: std::time::Duration::from_millis(command_timeout_ms),
+            };
+            let summary = serve(&cfg)?;
+            summary.print();
+            if let Some(path) = report {
+                write_json(&path, &summary.report())?;
+            }
+        }
+    }
+    Ok(true)
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(true) => ExitCode::SUCCESS,
+        Ok(false) => ExitCode::FAILURE,
+        Err(e) => {
+            eprintln!("hil_sim: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,218 @@
+//! `hil_sim record`: expert demonstrations in the format of [`crate::dataset`].
+//!
+//! Episode `i` belongs to layout group `i / n_tasks` and performs task `i % n_tasks`, so every
+//! group holds each task once and [`Split::of_group`] splits every task 2 : 1 : 1. The group's
+//! layout seed is derived from the dataset seed; if the expert fails, the episode is re-drawn
+//! with the next attempt's seed (up to [`MAX_ATTEMPTS`]) so that the data shows successes, as
+//! the paper's did.
+//!
+//! Resuming: episodes listed in `meta.json` whose file still has the recorded size and SHA-256
+//! are kept; a missing, truncated or corrupt file is reported and recorded again. Each file is
+//! written to a temporary name and renamed, and `meta.json` is rewritten after every episode,
+//! so an interruption loses at most the episode in progress.
+
+use std::collections::{HashMap, HashSet};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::camera::Camera;
+use crate::dataset::{
+    episode_file, sha256_hex, verified_bytes, DatasetError, EpisodeData, EpisodeEntry, Meta, Split,
+    EPISODE_DIR,
+};
+use crate::episode::run_expert;
+use crate::error::{Result, SimError};
+use crate::layout::{EpisodeSpec, TaskSpec};
+use crate::metrics::EpisodeResult;
+use crate::rng::derive_seed;
+use crate::scenario::{kit, Scenario};
+use crate::sim::Sim;
+
+/// Expert attempts per episode before a failed one is kept (marked `success: false`).
+pub const MAX_ATTEMPTS: u64 = 10;
+
+/// What to record.
+#[derive(Debug, Clone)]
+pub struct RecordConfig {
+    pub scenario: Scenario,
+    pub episodes: u64,
+    pub res: usize,
+    pub steps: u32,
+    pub seed: u64,
+    pub out: PathBuf,
+    /// Draw a progress bar on stderr (when it is a terminal).
+    pub progress: bool,
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Default)]
+pub struct RecordSummary {
+    /// Episodes recorded by this run.
+    pub recorded: u64,
+    /// Episodes already present and verified.
+    pub kept: u64,
+    /// Episodes found broken and recorded again.
+    pub repaired: u64,
+    /// Episodes whose expert failed on every attempt.
+    pub failures: u64,
+    /// Extra expert attempts spent on failures.
+    pub retries: u64,
+    pub elapsed: Duration,
+}
+
+/// Records one episode; returns its data and the expert's result.
+pub fn record_episode(
+    sim: &mut Sim,
+    cam: &mut Camera,
+    spec: &EpisodeSpec,
+    steps: u32,
+) -> Result<(EpisodeData, EpisodeResult)> {
+    let mut data = EpisodeData::with_capacity(steps as usize, cam.res());
+    let result = run_expert(sim, spec, steps, |sim, _step, action| {
+        let truth = sim.truth();
+        let joints = sim.joints();
+        data.rgb.extend_from_slice(cam.render(sim)?);
+        data.joints.push(joints);
+        let g = action.grip as i32;
+        data.cmd.push([
+            action.delta[0] as f32,
+            action.delta[1] as f32,
+            action.delta[2] as f32,
+            g as f32,
+        ]);
+        data.grip_class.push(i64::from(g + 1));
+        data.ee.push(truth.ee.map(|v| v as f32));
+        data.obj.push(truth.obj.map(|v| v as f32));
+        data.goal.push(truth.goal.map(|v| v as f32));
+        data.finger.push(truth.finger.map(|v| v as f32));
+        data.steps += 1;
+        Ok(())
+    })?;
+    Ok((data, result))
+}
+
+/// Writes `bytes` to `path` through a temporary file and a rename.
+fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).map_err(SimError::io(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(SimError::io(path))
+}
+
+/// Loads the folder's metadata for resuming, or starts a new one.
+fn open_meta(cfg: &RecordConfig) -> Result<Meta> {
+    let fresh = Meta::new(cfg.scenario.name(), cfg.res, cfg.steps, cfg.seed);
+    if !cfg.out.join(crate::dataset::META_FILE).exists() {
+        return Ok(fresh);
+    }
+    let meta = Meta::load(&cfg.out)?;
+    if meta.identity() != fresh.identity() {
+        return Err(DatasetError::Mismatch {
+            dir: cfg.out.clone(),
+            expected: fresh.identity(),
+            found: meta.identity(),
+        }
+        .into());
+    }
+    Ok(meta)
+}
+
+/// Records (or completes) a dataset.
+pub fn record(cfg: &RecordConfig) -> Result<RecordSummary> {
+    let start = Instant::now();
+    std::fs::create_dir_all(cfg.out.join(EPISODE_DIR))
+        .map_err(SimError::io(cfg.out.join(EPISODE_DIR)))?;
+    let mut meta = open_meta(cfg)?;
+    let mut summary = RecordSummary::default();
+
+    let bar = if cfg.progress {
+        ProgressBar::new(cfg.episodes)
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:40}] {pos}/{len} episodes, {per_sec}, eta {eta} {msg}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+
+    // Keep what verifies; report and drop the rest.
+    let mut present: HashMap<u64, EpisodeEntry> = HashMap::new();
+    let mut broken = HashSet::new();
+    for entry in std::mem::take(&mut meta.episodes) {
+        match verified_bytes(&cfg.out, &entry) {
+            Ok(_) => {
+                present.insert(entry.index, entry);
+            }
+            Err(e) => {
+                bar.suspend(|| eprintln!("episode {}: {e}; recording it again", entry.index));
+                broken.insert(entry.index);
+            }
+        }
+    }
+    meta.episodes = present.values().cloned().collect();
+    meta.episodes.sort_by_key(|e| e.index);
+    summary.kept = (0..cfg.episodes)
+        .filter(|i| present.contains_key(i))
+        .count() as u64;
+    bar.set_position(summary.kept);
+
+    let tasks: Vec<TaskSpec> = TaskSpec::all(kit(cfg.scenario).count).collect();
+    let mut sim = Sim::new(cfg.scenario)?;
+    let mut cam = Camera::new(&sim, cfg.res)?;
+    for index in (0..cfg.episodes).filter(|i| !present.contains_key(i)) {
+        let group = index / tasks.len() as u64;
+        let task = tasks[(index % tasks.len() as u64) as usize];
+        let (mut data, mut result, mut seed) = (None, None, 0);
+        for attempt in 0..MAX_ATTEMPTS {
+            seed = derive_seed(cfg.seed, &[group, attempt]);
+            let spec = EpisodeSpec::with_task(cfg.scenario, seed, task);
+            let (d, r) = record_episode(&mut sim, &mut cam, &spec, cfg.steps)?;
+            (data, result) = (Some(d), Some(r));
+            if r.goal {
+                break;
+            }
+            summary.retries += 1;
+        }
+        let (data, result) = (
+            data.expect("at least one attempt"),
+            result.expect("at least one attempt"),
+        );
+        if !result.goal {
+            summary.failures += 1;
+            bar.suspend(|| eprintln!("episode {index}: the expert failed {MAX_ATTEMPTS} times; kept with success=false"));
+        }
+        let metadata = HashMap::from([
+            ("scenario".to_string(), cfg.scenario.name().to_string()),
+            ("seed".to_string(), seed.to_string()),
+            ("task_object".to_string(), task.object.to_string()),
+            ("task_goal".to_string(), task.goal.to_string()),
+        ]);
+        let bytes = data.to_safetensors(metadata);
+        let file = episode_file(index);
+        write_atomically(&cfg.out.join(&file), &bytes)?;
+        meta.episodes.push(EpisodeEntry {
+            index,
+            file,
+            seed,
+            layout: group,
+            task,
+            split: Split::of_group(group),
+            bytes: bytes.len() as u64,
+            sha256: sha256_hex(&bytes),
+            success: result.goal,
+        });
+        meta.episodes.sort_by_key(|e| e.index);
+        meta.store(&cfg.out)?;
+        summary.recorded += 1;
+        summary.repaired += broken.contains(&index) as u64;
+        bar.inc(1);
+    }
+    meta.store(&cfg.out)?;
+    bar.finish_and_clear();
+    summary.elapsed = start.elapsed();
+    Ok(summary)
+}

@@ -1,0 +1,144 @@
+//! What each scenario puts on the table. The scenario ids themselves are the controller's
+//! ([`geeco::msg::Scenario`]), so both processes name scenes the same way.
+
+pub use geeco::msg::Scenario;
+
+use crate::geometry::*;
+
+/// The manipulation skill a scenario's task needs; it picks the expert and the final metric.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Skill {
+    PickPlace,
+    Push,
+}
+
+/// Shape of the task objects.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ObjectKind {
+    Cube,
+    Nut,
+    Ball,
+}
+
+/// Shape of the goals.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GoalKind {
+    Pad,
+    FlatPad,
+    Cone,
+    Cup,
+}
+
+impl ObjectKind {
+    /// Half-extents of the footprint on the table (x, y) and the half-height.
+    pub const fn half_extents(self) -> [f64; 3] {
+        match self {
+            ObjectKind::Cube => [CUBE_HALF, CUBE_HALF, CUBE_HALF],
+            // The ring's corners stick out to outer_r / cos 30deg along x.
+            ObjectKind::Nut => [NUT_OUTER_R * 1.155, NUT_OUTER_R, NUT_HALF_H],
+            ObjectKind::Ball => [BALL_R, BALL_R, BALL_R],
+        }
+    }
+}
+
+impl GoalKind {
+    /// Half-extents of the footprint on the table (x, y).
+    pub const fn footprint(self) -> [f64; 2] {
+        match self {
+            GoalKind::Pad => [PAD_HALF[0], PAD_HALF[1]],
+            GoalKind::FlatPad => [FLAT_PAD_HALF[0], FLAT_PAD_HALF[1]],
+            GoalKind::Cone => [CONE_R, CONE_R],
+            GoalKind::Cup => [CUP_INNER_R + CUP_WALL, CUP_INNER_R + CUP_WALL],
+        }
+    }
+
+    /// Height of the body origin above the table surface when it rests there.
+    pub const fn rest_height(self) -> f64 {
+        match self {
+            GoalKind::Pad => PAD_HALF[2],
+            GoalKind::FlatPad => FLAT_PAD_HALF[2],
+            // The cone mesh and the cup are built from their base up.
+            GoalKind::Cone | GoalKind::Cup => 0.0,
+        }
+    }
+}
+
+/// Everything a scenario puts in the scene.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Kit {
+    pub object: ObjectKind,
+    pub goal: GoalKind,
+    /// Number of task objects and of goals (equal in every scenario).
+    pub count: usize,
+    /// Extra random distractors on the table (FG:Clutter).
+    pub clutter: bool,
+    /// Background of cycling rainbow stripes (BG:Prisma).
+    pub prisma: bool,
+    pub skill: Skill,
+}
+
+/// The kit of a scenario.
+pub const fn kit(s: Scenario) -> Kit {
+    let base = Kit {
+        object: ObjectKind::Cube,
+        goal: GoalKind::Pad,
+        count: 2,
+        clutter: false,
+        prisma: false,
+        skill: Skill::PickPlace,
+    };
+    match s {
+        Scenario::Goal1Cube1 => Kit { count: 1, ..base },
+        Scenario::Goal2Cube2Pick => base,
+        Scenario::Goal2Cube2Push => Kit {
+            goal: GoalKind::FlatPad,
+            skill: Skill::Push,
+            ..base
+        },
+        Scenario::FgClutter => Kit {
+            clutter: true,
+            ..base
+        },
+        Scenario::BgPrisma => Kit {
+            prisma: true,
+            ..base
+        },
+        Scenario::NutOnCone => Kit {
+            object: ObjectKind::Nut,
+            goal: GoalKind::Cone,
+            ..base
+        },
+        Scenario::BallInCup => Kit {
+            object: ObjectKind::Ball,
+            goal: GoalKind::Cup,
+            ..base
+        },
+    }
+}
+
+/// Parses a scenario name for clap, listing the valid names on error.
+pub fn parse_scenario(name: &str) -> Result<Scenario, String> {
+    Scenario::from_name(name).ok_or_else(|| {
+        let names: Vec<&str> = Scenario::ALL.iter().map(|s| s.name()).collect();
+        format!("unknown scenario '{name}'; one of: {}", names.join(", "))
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn push_skill_matches_the_controllers_view() {
+        for s in Scenario::ALL {
+            assert_eq!(kit(s).skill == Skill::Push, s.is_push(), "{s}");
+        }
+    }
+
+    #[test]
+    fn parse_lists_names() {
+        assert_eq!(parse_scenario("bg-prisma"), Ok(Scenario::BgPrisma));
+        let err = parse_scenario("nope").unwrap_err();
+        assert!(err.contains("goal2cube2-pick"));
+    }
+}

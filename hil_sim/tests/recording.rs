@@ -1,0 +1,143 @@
+//! Recording, verifying, resuming; corrupt and truncated files are rejected, never read.
+
+use std::path::{Path, PathBuf};
+
+use hil_sim::dataset::{read_episode, verify, DatasetError, Meta, Split};
+use hil_sim::recorder::{record, RecordConfig};
+use hil_sim::scenario::Scenario;
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("hil_sim_test_{name}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn config(out: &Path, episodes: u64) -> RecordConfig {
+    RecordConfig {
+        scenario: Scenario::Goal2Cube2Pick,
+        episodes,
+        res: 16,
+        steps: 100,
+        seed: 7,
+        out: out.to_path_buf(),
+        progress: false,
+    }
+}
+
+#[test]
+fn record_verify_resume_and_reject_corruption() {
+    let dir = temp_dir("rec");
+    let s = record(&config(&dir, 8)).unwrap();
+    assert_eq!((s.recorded, s.kept), (8, 0));
+
+    let meta = Meta::load(&dir).unwrap();
+    assert_eq!(meta.episodes.len(), 8);
+    assert_eq!(
+        (meta.scenario.as_str(), meta.res, meta.steps, meta.seed),
+        ("goal2cube2-pick", 16, 100, 7)
+    );
+    // Two layout groups of four tasks: train, train.
+    assert!(meta
+        .episodes
+        .iter()
+        .all(|e| e.split == Split::Train && e.success));
+    let tasks: std::collections::HashSet<_> = meta.episodes[..4].iter().map(|e| e.task).collect();
+    assert_eq!(tasks.len(), 4, "each group holds every task once");
+
+    let e0 = read_episode(&dir, &meta, &meta.episodes[0]).unwrap();
+    assert_eq!(e0.rgb.len(), 100 * 16 * 16 * 3);
+    assert_eq!(e0.joints.len(), 100);
+    for (cmd, class) in e0.cmd.iter().zip(&e0.grip_class) {
+        assert_eq!(*class, cmd[3] as i64 + 1);
+        assert!(cmd[3] == -1.0 || cmd[3] == 0.0 || cmd[3] == 1.0);
+    }
+    assert!(
+        e0.cmd
+            .iter()
+            .any(|c| c[0].abs() > 1.0 || c[1].abs() > 1.0 || c[2].abs() > 1.0),
+        "commands are stored before clipping"
+    );
+    assert!(
+        e0.grip_class.contains(&0) && e0.grip_class.contains(&2),
+        "the expert opens and closes"
+    );
+    // The recorded episode replays bit for bit.
+    let again = hil_sim::recorder::record_episode(
+        &mut hil_sim::sim::Sim::new(Scenario::Goal2Cube2Pick).unwrap(),
+        &mut {
+            let sim = hil_sim::sim::Sim::new(Scenario::Goal2Cube2Pick).unwrap();
+            hil_sim::camera::Camera::new(&sim, 16).unwrap()
+        },
+        &hil_sim::layout::EpisodeSpec::with_task(
+            Scenario::Goal2Cube2Pick,
+            meta.episodes[0].seed,
+            meta.episodes[0].task,
+        ),
+        100,
+    )
+    .unwrap()
+    .0;
+    assert_eq!(again, e0);
+
+    // Resume: nothing to do.
+    let s = record(&config(&dir, 8)).unwrap();
+    assert_eq!((s.recorded, s.kept), (0, 8));
+
+    // Flip one byte of episode 2 and truncate episode 5.
+    let p2 = dir.join(&meta.episodes[2].file);
+    let mut bytes = std::fs::read(&p2).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x40;
+    std::fs::write(&p2, bytes).unwrap();
+    let p5 = dir.join(&meta.episodes[5].file);
+    let bytes = std::fs::read(&p5).unwrap();
+    std::fs::write(&p5, &bytes[..bytes.len() - 100]).unwrap();
+
+    assert!(matches!(
+        read_episode(&dir, &meta, &meta.episodes[2]),
+        Err(DatasetError::Hash { .. })
+    ));
+    assert!(matches!(
+        read_episode(&dir, &meta, &meta.episodes[5]),
+        Err(DatasetError::Size { .. })
+    ));
+    let v = verify(&dir).unwrap();
+    assert_eq!(v.good.len(), 6);
+    let bad: Vec<u64> = v.bad.iter().map(|(i, _)| *i).collect();
+    assert_eq!(bad, vec![2, 5]);
+
+    // Resume repairs exactly those two, and extends the dataset.
+    let s = record(&config(&dir, 12)).unwrap();
+    assert_eq!((s.recorded, s.kept, s.repaired), (6, 6, 2));
+    let v = verify(&dir).unwrap();
+    assert!(v.bad.is_empty());
+    assert_eq!(v.good.len(), 12);
+    let meta = Meta::load(&dir).unwrap();
+    assert_eq!(meta.episodes[8].split, Split::Val);
+
+    // A different request into the same folder is refused.
+    let mut other = config(&dir, 12);
+    other.res = 64;
+    assert!(record(&other).is_err());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_file_that_is_not_safetensors_is_rejected() {
+    let dir = temp_dir("garbage");
+    record(&config(&dir, 1)).unwrap();
+    let mut meta = Meta::load(&dir).unwrap();
+    // Replace the file with garbage and make meta.json agree with it: size and hash pass, the
+    // content check must still refuse it.
+    let garbage = vec![0xffu8; 64];
+    let path = dir.join(&meta.episodes[0].file);
+    std::fs::write(&path, &garbage).unwrap();
+    meta.episodes[0].bytes = 64;
+    meta.episodes[0].sha256 = hil_sim::dataset::sha256_hex(&garbage);
+    meta.store(&dir).unwrap();
+    assert!(matches!(
+        read_episode(&dir, &meta, &meta.episodes[0]),
+        Err(DatasetError::Safetensors { .. })
+    ));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

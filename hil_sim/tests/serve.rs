@@ -1,0 +1,199 @@
+//! Serving over iceoryx2 against a scripted stand-in for the controller, in one process.
+//!
+//! Bounded: every wait has a deadline, so a broken build fails instead of hanging.
+
+use std::thread;
+use std::time::{Duration, Instant};
+
+use geeco::ipc::{Bus, ControllerPorts, ServiceNames};
+use geeco::msg::{controller_state, episode_state, Command};
+use hil_sim::server::{serve, Mode, ServeConfig, ServeSummary};
+
+const RES: usize = 16;
+
+fn config(instance: &str, mode: Mode, steps: u32) -> ServeConfig {
+    ServeConfig {
+        scenario: hil_sim::scenario::Scenario::Goal2Cube2Pick,
+        mode,
+        res: RES,
+        seed: 3,
+        episodes: 1,
+        steps,
+        instance: instance.into(),
+        stop_after: Duration::from_millis(100),
+        command_timeout: Duration::from_secs(5),
+    }
+}
+
+/// What the stand-in saw.
+#[derive(Default, Debug)]
+struct Seen {
+    task_seed: u64,
+    target: Vec<u8>,
+    frames: u32,
+    finished: Option<(u32, u32, u32, u32)>,
+}
+
+fn heartbeat(ports: &mut ControllerPorts, episode: u64) {
+    ports
+        .status
+        .publish_with(|s| {
+            s.episode = episode;
+            s.state = controller_state::RUNNING;
+            s.res = RES as u16;
+        })
+        .unwrap();
+}
+
+/// Plays the controller: heartbeats, answers frames with `answer(step, frame seq, cmd)`; returns
+/// when the episode's final status arrives or after 60 s.
+fn controller(instance: &str, mut answer: impl FnMut(u32, &mut ControllerPorts, Command)) -> Seen {
+    let bus = Bus::new(&format!("test-ctrl-{}", std::process::id())).unwrap();
+    let mut ports = bus.controller_ports(&ServiceNames::new(instance)).unwrap();
+    let mut seen = Seen::default();
+    let mut episode = 0;
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(60) {
+        heartbeat(&mut ports, episode);
+        while let Some(t) = ports.tasks.receive() {
+            episode = t.episode;
+            seen.task_seed = t.seed;
+            seen.target = t.target_pixels().to_vec();
+            heartbeat(&mut ports, episode);
+        }
+        while let Some(o) = ports.observations.receive() {
+            assert_eq!(o.episode, episode);
+            assert_eq!(o.pixels().len(), RES * RES * 3);
+            assert!(o.joints.iter().all(|j| j.is_finite()));
+            seen.frames += 1;
+            let cmd = Command {
+                header: o.header,
+                episode,
+                answers_seq: o.header.seq,
+                obs_capture_ns: o.capture_ns,
+                obs_receive_ns: 0,
+                step: o.step,
+                flags: 0,
+                dee: [0.0, 0.0, 0.3],
+                gripper: 0,
+                aux_ee: [0.0; 3],
+                aux_obj: [0.0; 3],
+                compute_ns: 0,
+            };
+            answer(o.step, &mut ports, cmd);
+        }
+        while let Some(s) = ports.episode_status.receive() {
+            if s.state == episode_state::FINISHED || s.state == episode_state::ABORTED {
+                seen.finished = Some((
+                    s.steps_done,
+                    s.late_commands,
+                    s.missing_commands,
+                    s.rejected_commands,
+                ));
+                return seen;
+            }
+        }
+        thread::sleep(Duration::from_micros(300));
+    }
+    seen
+}
+
+fn send(ports: &mut ControllerPorts, cmd: Command) {
+    ports
+        .commands
+        .publish_with(|c| {
+            let header = c.header;
+            *c = cmd;
+            c.header = header;
+        })
+        .unwrap();
+}
+
+fn run(
+    cfg: ServeConfig,
+    answer: impl FnMut(u32, &mut ControllerPorts, Command),
+) -> (ServeSummary, Seen) {
+    let instance = cfg.instance.clone();
+    let server = thread::spawn(move || serve(&cfg).unwrap());
+    let seen = controller(&instance, answer);
+    (server.join().unwrap(), seen)
+}
+
+#[test]
+fn lockstep_applies_valid_commands_and_rejects_bad_ones() {
+    let instance = format!("hil_sim_test_lockstep_{}", std::process::id());
+    let (summary, seen) = run(config(&instance, Mode::Lockstep, 20), |step, ports, cmd| {
+        if step == 3 {
+            send(
+                ports,
+                Command {
+                    dee: [f32::NAN, 0.0, 0.0],
+                    ..cmd
+                },
+            );
+        }
+        if step == 5 {
+            send(
+                ports,
+                Command {
+                    answers_seq: cmd.answers_seq + 1,
+                    ..cmd
+                },
+            );
+            send(
+                ports,
+                Command {
+                    episode: cmd.episode + 1,
+                    ..cmd
+                },
+            );
+        }
+        if step == 7 {
+            send(
+                ports,
+                Command {
+                    dee: [0.0, 1.5, 0.0],
+                    ..cmd
+                },
+            );
+            send(ports, Command { gripper: 3, ..cmd });
+        }
+        send(ports, cmd);
+    });
+    let e = &summary.episodes[0];
+    assert!(!e.aborted);
+    assert_eq!(e.steps_done, 20);
+    assert_eq!(e.rejected, 5);
+    assert_eq!((e.late, e.missing), (0, 0));
+    assert_eq!(seen.frames, 20);
+    assert_eq!(seen.finished, Some((20, 0, 0, 5)));
+
+    // The task's target image is the last frame of the expert's demonstration of the episode.
+    let spec = hil_sim::layout::EpisodeSpec::from_seed(
+        hil_sim::scenario::Scenario::Goal2Cube2Pick,
+        hil_sim::rng::derive_seed(3, &[0]),
+    );
+    assert_eq!(seen.task_seed, spec.seed);
+    let mut sim = hil_sim::sim::Sim::new(spec.scenario).unwrap();
+    let mut cam = hil_sim::camera::Camera::new(&sim, RES).unwrap();
+    let (demo, _) = hil_sim::recorder::record_episode(&mut sim, &mut cam, &spec, 100).unwrap();
+    assert_eq!(seen.target, demo.rgb[99 * RES * RES * 3..].to_vec());
+}
+
+#[test]
+fn realtime_counts_missing_commands_and_stops_the_arm() {
+    let instance = format!("hil_sim_test_realtime_{}", std::process::id());
+    // The controller answers the first 5 frames only.
+    let (summary, seen) = run(config(&instance, Mode::Realtime, 25), |step, ports, cmd| {
+        if step < 5 {
+            send(ports, cmd);
+        }
+    });
+    let e = &summary.episodes[0];
+    assert!(!e.aborted);
+    assert_eq!(e.steps_done, 25);
+    assert!(e.missing >= 20, "{e:?}");
+    assert!(e.stopped_steps > 0, "{e:?}");
+    assert_eq!(e.rejected, 0);
+    assert_eq!(seen.frames, 25);
+}
