@@ -129,18 +129,18 @@ pub enum ConfigError {
 impl Config {
     /// Reads, parses and validates a TOML file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let cfg = Self::read(path)?;
+        cfg.validate(&path.display().to_string())?;
+        Ok(cfg)
+    }
+
+    /// Reads and parses a TOML file without validating its values, so that command-line
+    /// overrides can be applied first; call [`Config::validate`] afterwards.
+    pub fn read(path: &Path) -> Result<Self, ConfigError> {
         let p = path.display().to_string();
         let text = std::fs::read_to_string(path)
             .map_err(|e| ConfigError::Read { path: p.clone(), reason: e.to_string() })?;
-        Self::parse(&text, &p)
-    }
-
-    /// Parses and validates TOML text; `origin` names it in errors.
-    pub fn parse(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let cfg: Config = toml::from_str(text)
-            .map_err(|e| ConfigError::Syntax { path: origin.into(), reason: e.to_string().trim_end().into() })?;
-        cfg.validate(origin)?;
-        Ok(cfg)
+        toml::from_str(&text).map_err(|e| ConfigError::Syntax { path: p, reason: e.to_string().trim_end().into() })
     }
 
     /// Checks the values that the types alone cannot.

@@ -270,7 +270,7 @@ impl Daemon {
 
     fn finish_tick(&mut self, timing: &TickTiming) {
         self.stats.record(timing, self.cfg.period_ns(), self.cfg.deadline_ns());
-        if self.stats.ticks % 250 == 0 {
+        if self.stats.ticks.is_multiple_of(250) {
             self.telemetry.push(Event::Progress {
                 ticks: self.stats.ticks,
                 deadline_misses: self.stats.deadline_misses,

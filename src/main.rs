@@ -35,6 +35,10 @@ enum Cmd {
         #[arg(long)]
         report: Option<PathBuf>,
     },
+    /// Benchmark one control step on one core against onnxruntime: random-weight models of
+    /// the paper architecture (GEECO-F, -D, -R at 64, 128, 256 px), inference alone and the
+    /// whole tick over iceoryx2, median / p99 / max, GFLOP/s against the core's peak.
+    Bench(geeco::bench::BenchArgs),
     /// Validate a configuration file and print the effective configuration (defaults filled
     /// in). Exits with code 2 and names the offending key if the file is invalid.
     CheckConfig {
@@ -57,8 +61,15 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
+        Cmd::Bench(args) => match geeco::bench::run(&args) {
+            Ok(_) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::FAILURE
+            }
+        },
         Cmd::Run { config, model, prefix, report } => {
-            let mut cfg = match Config::load(&config) {
+            let mut cfg = match Config::read(&config) {
                 Ok(c) => c,
                 Err(e) => {
                     eprintln!("error: {e}");
@@ -74,7 +85,7 @@ fn main() -> ExitCode {
             if let Some(r) = report {
                 cfg.telemetry.report = r;
             }
-            if let Err(e) = cfg.validate("command line") {
+            if let Err(e) = cfg.validate(&config.display().to_string()) {
                 eprintln!("error: {e}");
                 return ExitCode::from(2);
             }
