@@ -45,6 +45,21 @@ pub enum SimError {
     ControllerResolution { controller: usize, robot: usize },
     #[error("interrupted (SIGINT or SIGTERM)")]
     Interrupted,
+    #[error("no controller heartbeat on '{instance}' within {ms} ms")]
+    NoController { instance: String, ms: u64 },
+    #[error("no heartbeat from the controller for {ms} ms")]
+    ControllerSilent { ms: u64 },
+    #[error("the controller announced that it is shutting down")]
+    ControllerShutdown,
+    #[error("the controller process (pid {pid}) ended: {status}")]
+    ControllerExited { pid: u32, status: String },
+    #[error("no valid command for {ms} ms at step {step} (lockstep command timeout)")]
+    CommandTimeout { step: u32, ms: u64 },
+    #[error("cannot encode GIF {path}: {source}")]
+    Gif {
+        path: PathBuf,
+        source: gif::EncodingError,
+    },
 }
 
 impl SimError {

@@ -10,6 +10,7 @@
 //! | [`expert`], [`metrics`], [`episode`] | scripted expert, success metrics, episode runner |
 //! | [`dataset`], [`recorder`] | demonstration files (docs/contracts.md §1): reader and writer |
 //! | [`server`] | serving episodes to the controller over iceoryx2 |
+//! | [`eval`] | closed-loop evaluation against the `geeco` daemon: trials, report, videos |
 //! | [`bench`] | render, physics and recorder timings |
 
 pub mod bench;
@@ -18,6 +19,7 @@ pub mod control;
 pub mod dataset;
 pub mod episode;
 pub mod error;
+pub mod eval;
 pub mod expert;
 pub mod geometry;
 pub mod layout;

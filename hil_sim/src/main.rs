@@ -2,6 +2,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::time::Duration;
 
 use clap::{Parser, Subcommand};
 
@@ -10,13 +11,13 @@ use hil_sim::camera::{check_res, write_png, Camera};
 use hil_sim::dataset::verify;
 use hil_sim::episode::{run_expert, EVAL_STEPS, RECORD_STEPS};
 use hil_sim::error::{Result, SimError};
+use hil_sim::eval::{self, EvalArgs};
 use hil_sim::expert::Expert;
 use hil_sim::layout::EpisodeSpec;
 use hil_sim::metrics::{Report, Tally};
 use hil_sim::recorder::{record, RecordConfig};
-use hil_sim::rng::derive_seed;
 use hil_sim::scenario::{parse_scenario, Scenario};
-use hil_sim::server::{serve, Mode, ServeConfig};
+use hil_sim::server::{random_specs, serve, Mode, ServeConfig};
 use hil_sim::sim::Sim;
 
 #[derive(Parser)]
@@ -121,10 +122,18 @@ enum Command {
         /// lockstep: give up an episode after this many ms without a valid command.
         #[arg(long, default_value_t = 10_000)]
         command_timeout_ms: u64,
+        /// Give up waiting when the controller's heartbeat stops for this many ms.
+        #[arg(long, default_value_t = 3_000)]
+        heartbeat_timeout_ms: u64,
         /// Also write the per-episode results and rates as JSON.
         #[arg(long)]
         report: Option<PathBuf>,
     },
+    /// Evaluate a model in closed loop against the geeco daemon (started here): success rates
+    /// with 95 % intervals in the paper's form, latency summary, JSON report, videos.
+    /// Flags given twice take the last value.
+    #[command(args_override_self = true)]
+    Eval(EvalArgs),
 }
 
 fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
@@ -144,8 +153,7 @@ fn run_expert_cmd(
 ) -> Result<()> {
     let mut sim = Sim::new(scenario)?;
     let mut tally = Tally::default();
-    for k in 0..episodes {
-        let spec = EpisodeSpec::from_seed(scenario, derive_seed(seed, &[k as u64]));
+    for spec in random_specs(scenario, seed, episodes) {
         tally.add(&run_expert(&mut sim, &spec, steps, |_, _, _| Ok(()))?);
     }
     let skill = sim.kit().skill;
@@ -282,27 +290,59 @@ fn run(cli: Cli) -> Result<bool> {
             instance,
             stop_after_ms,
             command_timeout_ms,
+            heartbeat_timeout_ms,
             report,
         } => {
             let cfg = ServeConfig {
                 scenario,
                 mode,
-                res,
-                seed,
-                episodes,
+                res: Some(res),
                 steps,
                 instance,
-                stop_after: std::time::Duration::from_millis(stop_after_ms),
-                command_timeout: std::time::Duration::from_millis(command_timeout_ms),
+                stop_after: Duration::from_millis(stop_after_ms),
+                command_timeout: Duration::from_millis(command_timeout_ms),
+                heartbeat_timeout: Duration::from_millis(heartbeat_timeout_ms),
+                connect_timeout: None,
             };
-            let summary = serve(&cfg)?;
-            summary.print();
+            let served = serve(&cfg, &random_specs(scenario, seed, episodes), &mut ());
+            served.summary.print();
             if let Some(path) = report {
-                write_json(&path, &summary.report())?;
+                write_json(&path, &served.summary.report(seed))?;
+            }
+            if let Some(e) = served.error {
+                return Err(e);
             }
         }
+        Command::Eval(args) => return run_eval(&args),
     }
     Ok(true)
+}
+
+/// `eval`: prints the table (a shard leaves that to its parent); false if the run is incomplete.
+fn run_eval(args: &EvalArgs) -> Result<bool> {
+    let report = match eval::run(args) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("hil_sim eval: {e}");
+            return Ok(false);
+        }
+    };
+    if args.shard.is_none() {
+        report.print();
+        println!("report: {}", args.report.display());
+    }
+    if !report.complete {
+        eprintln!(
+            "hil_sim eval: INCOMPLETE, {} of {} trials finished: {}",
+            report.trials,
+            report.trials_requested,
+            report
+                .failure
+                .as_deref()
+                .unwrap_or("not every trial finished")
+        );
+    }
+    Ok(report.complete)
 }
 
 fn main() -> ExitCode {

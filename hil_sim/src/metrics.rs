@@ -6,7 +6,7 @@
 //!   a finger holding a 5 cm cube sits at about 1.6 cm, a wide-open one at 5 cm);
 //! - place / push: the object is within 5 cm (horizontal) of the task's goal at the last step.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::scenario::Skill;
 use crate::sim::Truth;
@@ -25,7 +25,7 @@ fn horizontal_dist(a: [f64; 3], b: [f64; 3]) -> f64 {
 }
 
 /// The result of one episode.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeResult {
     pub reach: bool,
     pub pick: bool,
@@ -86,17 +86,21 @@ impl MetricTracker {
 
 /// A Bernoulli rate with its 95 % Wilson score interval (good at rates near 0 or 1, where the
 /// normal approximation the paper's "+-" implies collapses to zero width).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Rate {
     pub successes: u32,
     pub trials: u32,
     pub rate: f64,
     /// [low, high], fractions.
     pub ci95: [f64; 2],
+    /// Half the interval's width, the "+-" of the paper's "mean +- half-width" form (the Wilson
+    /// interval is not centred on the rate, so `ci95` is the exact statement).
+    pub half_width: f64,
 }
 
 impl Rate {
     pub fn new(successes: u32, trials: u32) -> Self {
+        let ci95 = wilson95(successes, trials);
         Self {
             successes,
             trials,
@@ -105,7 +109,8 @@ impl Rate {
             } else {
                 successes as f64 / trials as f64
             },
-            ci95: wilson95(successes, trials),
+            ci95,
+            half_width: (ci95[1] - ci95[0]) / 2.0,
         }
     }
 }
@@ -177,6 +182,15 @@ impl Tally {
             ("pick", Rate::new(self.pick, self.trials)),
             (goal_name, Rate::new(self.goal, self.trials)),
         ]
+    }
+}
+
+/// The metrics the paper reports for a skill, in its column order (facts §8): pushing has no
+/// pick column.
+pub fn paper_metrics(skill: Skill) -> &'static [&'static str] {
+    match skill {
+        Skill::PickPlace => &["reach", "pick", "place"],
+        Skill::Push => &["reach", "push"],
     }
 }
 

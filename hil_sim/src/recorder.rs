@@ -62,6 +62,37 @@ pub struct RecordSummary {
     pub elapsed: Duration,
 }
 
+/// Where episode `index` of a dataset sits: its layout group, its task and its split. The one
+/// place that maps an index to these, so that `eval --split test` regenerates exactly the
+/// episodes the recorder held out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DatasetSlot {
+    pub index: u64,
+    pub group: u64,
+    pub task: TaskSpec,
+    pub split: Split,
+}
+
+impl DatasetSlot {
+    pub fn of(scenario: Scenario, index: u64) -> Self {
+        let tasks: Vec<TaskSpec> = TaskSpec::all(kit(scenario).count).collect();
+        let group = index / tasks.len() as u64;
+        Self {
+            index,
+            group,
+            task: tasks[(index % tasks.len() as u64) as usize],
+            split: Split::of_group(group),
+        }
+    }
+
+    /// The episode drawn on the `attempt`-th try (0 first) in a dataset recorded with `seed`:
+    /// the group's layout seed for that attempt, with the slot's task.
+    pub fn spec(&self, scenario: Scenario, seed: u64, attempt: u64) -> EpisodeSpec {
+        let layout_seed = derive_seed(seed, &[self.group, attempt]);
+        EpisodeSpec::with_task(scenario, layout_seed, self.task)
+    }
+}
+
 /// Records one episode; returns its data and the expert's result.
 pub fn record_episode(
     sim: &mut Sim,
@@ -160,16 +191,14 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordSummary> {
         .count() as u64;
     bar.set_position(summary.kept);
 
-    let tasks: Vec<TaskSpec> = TaskSpec::all(kit(cfg.scenario).count).collect();
     let mut sim = Sim::new(cfg.scenario)?;
     let mut cam = Camera::new(&sim, cfg.res)?;
     for index in (0..cfg.episodes).filter(|i| !present.contains_key(i)) {
-        let group = index / tasks.len() as u64;
-        let task = tasks[(index % tasks.len() as u64) as usize];
+        let slot = DatasetSlot::of(cfg.scenario, index);
         let (mut data, mut result, mut seed) = (None, None, 0);
         for attempt in 0..MAX_ATTEMPTS {
-            seed = derive_seed(cfg.seed, &[group, attempt]);
-            let spec = EpisodeSpec::with_task(cfg.scenario, seed, task);
+            let spec = slot.spec(cfg.scenario, cfg.seed, attempt);
+            seed = spec.seed;
             let (d, r) = record_episode(&mut sim, &mut cam, &spec, cfg.steps)?;
             (data, result) = (Some(d), Some(r));
             if r.goal {
@@ -188,8 +217,8 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordSummary> {
         let metadata = HashMap::from([
             ("scenario".to_string(), cfg.scenario.name().to_string()),
             ("seed".to_string(), seed.to_string()),
-            ("task_object".to_string(), task.object.to_string()),
-            ("task_goal".to_string(), task.goal.to_string()),
+            ("task_object".to_string(), slot.task.object.to_string()),
+            ("task_goal".to_string(), slot.task.goal.to_string()),
         ]);
         let bytes = data.to_safetensors(metadata);
         let file = episode_file(index);
@@ -198,9 +227,9 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordSummary> {
             index,
             file,
             seed,
-            layout: group,
-            task,
-            split: Split::of_group(group),
+            layout: slot.group,
+            task: slot.task,
+            split: slot.split,
             bytes: bytes.len() as u64,
             sha256: sha256_hex(&bytes),
             success: result.goal,

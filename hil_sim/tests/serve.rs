@@ -7,21 +7,23 @@ use std::time::{Duration, Instant};
 
 use geeco::ipc::{Bus, ControllerPorts, ServiceNames};
 use geeco::msg::{controller_state, episode_state, Command};
-use hil_sim::server::{serve, Mode, ServeConfig, ServeSummary};
+use hil_sim::scenario::Scenario;
+use hil_sim::server::{random_specs, serve, Mode, ServeConfig, ServeSummary};
 
 const RES: usize = 16;
+const SEED: u64 = 3;
 
 fn config(instance: &str, mode: Mode, steps: u32) -> ServeConfig {
     ServeConfig {
-        scenario: hil_sim::scenario::Scenario::Goal2Cube2Pick,
+        scenario: Scenario::Goal2Cube2Pick,
         mode,
-        res: RES,
-        seed: 3,
-        episodes: 1,
+        res: Some(RES),
         steps,
         instance: instance.into(),
         stop_after: Duration::from_millis(100),
         command_timeout: Duration::from_secs(5),
+        heartbeat_timeout: Duration::from_secs(5),
+        connect_timeout: Some(Duration::from_secs(60)),
     }
 }
 
@@ -114,7 +116,11 @@ fn run(
     answer: impl FnMut(u32, &mut ControllerPorts, Command),
 ) -> (ServeSummary, Seen) {
     let instance = cfg.instance.clone();
-    let server = thread::spawn(move || serve(&cfg).unwrap());
+    let server = thread::spawn(move || {
+        let served = serve(&cfg, &random_specs(cfg.scenario, SEED, 1), &mut ());
+        assert!(served.error.is_none(), "{:?}", served.error);
+        served.summary
+    });
     let seen = controller(&instance, answer);
     (server.join().unwrap(), seen)
 }
@@ -170,8 +176,8 @@ fn lockstep_applies_valid_commands_and_rejects_bad_ones() {
 
     // The task's target image is the last frame of the expert's demonstration of the episode.
     let spec = hil_sim::layout::EpisodeSpec::from_seed(
-        hil_sim::scenario::Scenario::Goal2Cube2Pick,
-        hil_sim::rng::derive_seed(3, &[0]),
+        Scenario::Goal2Cube2Pick,
+        hil_sim::rng::derive_seed(SEED, &[0]),
     );
     assert_eq!(seen.task_seed, spec.seed);
     let mut sim = hil_sim::sim::Sim::new(spec.scenario).unwrap();

@@ -1,4 +1,5 @@
-//! `hil_sim serve`: episodes for the controller over iceoryx2 (`geeco::ipc` robot ports).
+//! `hil_sim serve` and `hil_sim eval`: episodes for the controller over iceoryx2 (`geeco::ipc`
+//! robot ports).
 //!
 //! Per episode: the target image (the last frame of the expert's demonstration on the same
 //! seed, made in a side copy of the simulation) goes out in a [`Task`]; the robot waits until
@@ -14,6 +15,11 @@
 //!   (zero motion, gripper command kept so a held object is not dropped) once no valid command
 //!   has arrived for `stop_after`. A command answering an earlier frame counts as late.
 //!
+//! The controller is watched the whole time: its heartbeat must keep coming (a silence longer
+//! than `heartbeat_timeout` or a heartbeat saying it shut down ends the run), and the caller's
+//! [`Observer::check`] runs every [`CHECK_EVERY`] (`hil_sim eval` checks there that the daemon
+//! process is still alive). A run that ends early keeps the episodes it finished ([`Served`]).
+//!
 //! Setup (scene, renderer, ports, target image) happens before an episode's first frame; the
 //! step loop only renders, publishes, polls and steps.
 
@@ -24,8 +30,8 @@ use std::time::Duration;
 
 use geeco::clock::{mono_ns, sleep_until_ns};
 use geeco::ipc::{Bus, RobotPorts, ServiceNames};
-use geeco::msg::{episode_state, Observation, Task, N_JOINTS};
-use serde::Serialize;
+use geeco::msg::{controller_state, episode_state, Command, Observation, Task, N_JOINTS};
+use serde::{Deserialize, Serialize};
 
 use crate::camera::Camera;
 use crate::control::{Action, CONTROL_DT};
@@ -34,11 +40,11 @@ use crate::layout::{EpisodeSpec, TaskSpec};
 use crate::metrics::{EpisodeResult, MetricTracker, Report, Tally};
 use crate::rng::derive_seed;
 use crate::scenario::{Scenario, Skill};
-use crate::sim::Sim;
+use crate::sim::{Sim, Truth};
 use gate::{Counters, Gate, Verdict};
 
 /// How the simulation paces itself against the controller.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
     Realtime,
@@ -49,17 +55,21 @@ pub enum Mode {
 pub struct ServeConfig {
     pub scenario: Scenario,
     pub mode: Mode,
-    pub res: usize,
-    pub seed: u64,
-    pub episodes: u32,
+    /// Frame size; `None` renders at the resolution the controller announces in its heartbeat
+    /// (its model's), which is what `eval` does so that the model alone decides it.
+    pub res: Option<usize>,
     pub steps: u32,
     /// Service-name prefix ([`ServiceNames::new`]).
     pub instance: String,
     /// realtime: stop the arm after this long without a valid command.
     pub stop_after: Duration,
     /// lockstep: abort the episode after this long without a valid command; both modes: how
-    /// long to wait for the controller's heartbeat.
+    /// long to wait for the controller to acknowledge a task.
     pub command_timeout: Duration,
+    /// Once the controller has been heard, a heartbeat silence this long ends the run.
+    pub heartbeat_timeout: Duration,
+    /// How long to wait for the controller's first heartbeat; `None` waits until interrupted.
+    pub connect_timeout: Option<Duration>,
 }
 
 /// Realtime: the command for a step must have arrived this long before the next tick, leaving
@@ -67,9 +77,49 @@ pub struct ServeConfig {
 const STEP_MARGIN: Duration = Duration::from_millis(4);
 /// Poll interval while waiting for a command.
 const POLL: Duration = Duration::from_micros(200);
+/// How often [`Observer::check`] runs: often enough that a dead controller is noticed at once,
+/// rarely enough to cost nothing next to a step.
+pub const CHECK_EVERY: Duration = Duration::from_millis(100);
+
+/// One served state, shown to the [`Observer`] before its command is applied.
+#[derive(Debug, Clone, Copy)]
+pub struct StepView<'a> {
+    /// Position of the episode in the served list.
+    pub index: usize,
+    pub spec: &'a EpisodeSpec,
+    pub step: u32,
+    pub steps: u32,
+    pub res: usize,
+    /// The frame sent for this step (res x res RGB, row 0 = top).
+    pub rgb: &'a [u8],
+    /// The episode's target image, same layout.
+    pub target: &'a [u8],
+    /// Ground truth at the frame's capture.
+    pub truth: Truth,
+    /// The valid command that answered the frame in time, if one did.
+    pub command: Option<Command>,
+}
+
+/// What the caller of [`serve`] sees of a run; every method has a default that does nothing.
+pub trait Observer {
+    /// Every served state, before its command is applied. Must be quick in realtime mode.
+    fn step(&mut self, _view: &StepView) {}
+    /// After each episode (the `index`-th of the list); an error ends the run.
+    fn episode_done(&mut self, _index: usize, _episode: &ServedEpisode) -> Result<()> {
+        Ok(())
+    }
+    /// Runs every [`CHECK_EVERY`] while serving or waiting for the controller; an error ends
+    /// the run (e.g. the controller process has died).
+    fn check(&mut self) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// Watches nothing: plain `serve`.
+impl Observer for () {}
 
 /// One served episode.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ServedEpisode {
     pub episode: u64,
     pub seed: u64,
@@ -91,8 +141,8 @@ pub struct ServedEpisode {
 pub struct ServeSummary {
     pub scenario: String,
     pub mode: Mode,
+    /// The resolution served; 0 if the controller was never heard.
     pub res: usize,
-    pub seed: u64,
     pub steps: u32,
     pub episodes: Vec<ServedEpisode>,
     #[serde(skip)]
@@ -108,21 +158,13 @@ impl ServeSummary {
         tally
     }
 
-    /// Rates over the finished (not aborted) episodes, as the evaluation report.
-    pub fn report(&self) -> serde_json::Value {
-        let mut tally = Tally::default();
-        for e in self.episodes.iter().filter(|e| !e.aborted) {
-            tally.add(&e.result);
-        }
-        let mut v = serde_json::to_value(Report::new(
-            &self.scenario,
-            self.seed,
-            self.steps,
-            self.skill,
-            &tally,
-        ))
-        .expect("report serialises");
+    /// Rates over the finished (not aborted) episodes, as the evaluation report; `seed` is the
+    /// one the episodes were drawn from.
+    pub fn report(&self, seed: u64) -> serde_json::Value {
+        let report = Report::new(&self.scenario, seed, self.steps, self.skill, &self.tally());
+        let mut v = serde_json::to_value(report).expect("report serialises");
         v["mode"] = serde_json::json!(self.mode);
+        v["res"] = serde_json::json!(self.res);
         v["aborted"] = serde_json::json!(self.episodes.iter().filter(|e| e.aborted).count());
         v["episodes"] = serde_json::to_value(&self.episodes).expect("episodes serialise");
         v
@@ -153,91 +195,186 @@ impl ServeSummary {
     }
 }
 
-/// Waits for the controller's heartbeat, optionally one that names `episode`. Returns whether
-/// it came before the timeout; errors if the controller runs another resolution.
-fn await_controller(
-    bus: &Bus,
-    ports: &RobotPorts,
-    res: usize,
-    episode: Option<u64>,
-    timeout: Duration,
-) -> Result<bool> {
-    let deadline = mono_ns() + timeout.as_nanos() as u64;
-    while mono_ns() < deadline {
-        while let Some(s) = ports.controller_status.receive() {
-            if s.res != 0 && s.res as usize != res {
-                return Err(SimError::ControllerResolution {
-                    controller: s.res as usize,
-                    robot: res,
-                });
+/// The outcome of [`serve`]: the episodes served, and what ended the run early, if anything.
+#[derive(Debug)]
+pub struct Served {
+    pub summary: ServeSummary,
+    pub error: Option<SimError>,
+}
+
+/// `count` episodes with layout and task drawn from `derive_seed(seed, [k])`, k = 0 .. count.
+pub fn random_specs(scenario: Scenario, seed: u64, count: u32) -> Vec<EpisodeSpec> {
+    (0..count)
+        .map(|k| EpisodeSpec::from_seed(scenario, derive_seed(seed, &[k as u64])))
+        .collect()
+}
+
+/// Serves `specs` in order, showing every step to `observer`. An error (the controller died,
+/// went silent or shut down, the observer objected, a renderer failed) ends the run; the
+/// episodes finished before it are kept.
+pub fn serve(cfg: &ServeConfig, specs: &[EpisodeSpec], observer: &mut dyn Observer) -> Served {
+    let mut summary = ServeSummary {
+        scenario: cfg.scenario.name().into(),
+        mode: cfg.mode,
+        res: 0,
+        steps: cfg.steps,
+        episodes: Vec::new(),
+        skill: crate::scenario::kit(cfg.scenario).skill,
+    };
+    let error = serve_into(cfg, specs, observer, &mut summary).err();
+    Served { summary, error }
+}
+
+fn serve_into(
+    cfg: &ServeConfig,
+    specs: &[EpisodeSpec],
+    observer: &mut dyn Observer,
+    summary: &mut ServeSummary,
+) -> Result<()> {
+    let mut server = Server::connect(cfg, observer)?;
+    summary.res = server.cam.res();
+    let base = mono_ns();
+    for (index, spec) in specs.iter().enumerate() {
+        let episode = server.episode(base + index as u64 + 1, index, spec, observer)?;
+        summary.episodes.push(episode);
+        observer.episode_done(index, summary.episodes.last().expect("just pushed"))?;
+    }
+    Ok(())
+}
+
+/// The robot's side of the bus, with what it has heard of the controller. Kept apart from the
+/// simulation so that waiting can borrow it while a rendered frame is still borrowed.
+struct Link {
+    bus: Bus,
+    ports: RobotPorts,
+    /// The resolution the robot renders, fixed by the config or by the first heartbeat.
+    res: Option<usize>,
+    heartbeat_timeout_ns: u64,
+    /// When a heartbeat last arrived (0: never).
+    heard_ns: u64,
+    /// The episode named by the newest heartbeat.
+    acked: Option<u64>,
+    checked_ns: u64,
+}
+
+impl Link {
+    /// Takes the queued heartbeats, checks the controller is alive and runs the observer's
+    /// check when it is due.
+    fn watch(&mut self, observer: &mut dyn Observer) -> Result<()> {
+        while let Some(s) = self.ports.controller_status.receive() {
+            self.heard_ns = mono_ns();
+            if s.state == controller_state::SHUTDOWN {
+                return Err(SimError::ControllerShutdown);
             }
-            if episode.is_none_or(|e| s.episode == e) {
-                return Ok(true);
+            if s.res != 0 {
+                match self.res {
+                    None => self.res = Some(s.res as usize),
+                    Some(res) if res != s.res as usize => {
+                        return Err(SimError::ControllerResolution {
+                            controller: s.res as usize,
+                            robot: res,
+                        })
+                    }
+                    Some(_) => {}
+                }
             }
+            self.acked = Some(s.episode);
         }
-        if !bus.wait(POLL) {
+        let now = mono_ns();
+        if self.heard_ns != 0 && now - self.heard_ns > self.heartbeat_timeout_ns {
+            return Err(SimError::ControllerSilent {
+                ms: (now - self.heard_ns) / 1_000_000,
+            });
+        }
+        if now - self.checked_ns >= CHECK_EVERY.as_nanos() as u64 {
+            self.checked_ns = now;
+            observer.check()?;
+        }
+        Ok(())
+    }
+
+    /// Sleeps one poll interval, then [`Link::watch`]es.
+    fn pause(&mut self, observer: &mut dyn Observer) -> Result<()> {
+        if !self.bus.wait(POLL) {
             return Err(SimError::Interrupted);
         }
+        self.watch(observer)
     }
-    Ok(false)
+
+    /// Waits for a heartbeat (with a resolution), optionally one that names `episode`. Returns
+    /// whether it came before the timeout.
+    fn await_controller(
+        &mut self,
+        episode: Option<u64>,
+        timeout: Duration,
+        observer: &mut dyn Observer,
+    ) -> Result<bool> {
+        let deadline = mono_ns() + timeout.as_nanos() as u64;
+        loop {
+            self.watch(observer)?;
+            let heard = self.res.is_some() && self.acked.is_some();
+            if heard && episode.is_none_or(|e| self.acked == Some(e)) {
+                return Ok(true);
+            }
+            if mono_ns() >= deadline {
+                return Ok(false);
+            }
+            self.pause(observer)?;
+        }
+    }
 }
 
 /// Everything the serving loop holds.
 struct Server {
     cfg: ServeConfig,
-    bus: Bus,
-    ports: RobotPorts,
+    link: Link,
     sim: Sim,
     side: Sim,
     cam: Camera,
 }
 
-/// Serves `cfg.episodes` episodes; returns their results.
-pub fn serve(cfg: &ServeConfig) -> Result<ServeSummary> {
-    let bus = Bus::new(&format!("hil_sim-{}", std::process::id()))?;
-    let ports = bus.robot_ports(&ServiceNames::new(&cfg.instance))?;
-    let sim = Sim::new(cfg.scenario)?;
-    let side = Sim::new(cfg.scenario)?;
-    let cam = Camera::new(&sim, cfg.res)?;
-    let skill = sim.kit().skill;
-    let mut server = Server {
-        cfg: cfg.clone(),
-        bus,
-        ports,
-        sim,
-        side,
-        cam,
-    };
-    let mut summary = ServeSummary {
-        scenario: cfg.scenario.name().into(),
-        mode: cfg.mode,
-        res: cfg.res,
-        seed: cfg.seed,
-        steps: cfg.steps,
-        episodes: Vec::new(),
-        skill,
-    };
-    eprintln!("hil_sim: waiting for the controller on '{}'", cfg.instance);
-    while !await_controller(
-        &server.bus,
-        &server.ports,
-        cfg.res,
-        None,
-        cfg.command_timeout,
-    )? {
-        eprintln!("hil_sim: no controller heartbeat yet on '{}'", cfg.instance);
-    }
-    let base = mono_ns();
-    for k in 0..cfg.episodes {
-        let spec = EpisodeSpec::from_seed(cfg.scenario, derive_seed(cfg.seed, &[k as u64]));
-        summary
-            .episodes
-            .push(server.episode(base + k as u64 + 1, &spec)?);
-    }
-    Ok(summary)
-}
-
 impl Server {
+    /// Opens the ports, waits for the controller's first heartbeat, then builds the scene and
+    /// a renderer at the agreed resolution.
+    fn connect(cfg: &ServeConfig, observer: &mut dyn Observer) -> Result<Server> {
+        let bus = Bus::new(&format!("hil_sim-{}", std::process::id()))?;
+        let ports = bus.robot_ports(&ServiceNames::new(&cfg.instance))?;
+        let mut link = Link {
+            bus,
+            ports,
+            res: cfg.res,
+            heartbeat_timeout_ns: cfg.heartbeat_timeout.as_nanos() as u64,
+            heard_ns: 0,
+            acked: None,
+            checked_ns: 0,
+        };
+        eprintln!("hil_sim: waiting for the controller on '{}'", cfg.instance);
+        let start = mono_ns();
+        while !link.await_controller(None, cfg.command_timeout, observer)? {
+            let waited = Duration::from_nanos(mono_ns() - start);
+            if cfg.connect_timeout.is_some_and(|limit| waited >= limit) {
+                return Err(SimError::NoController {
+                    instance: cfg.instance.clone(),
+                    ms: waited.as_millis() as u64,
+                });
+            }
+            eprintln!("hil_sim: no controller heartbeat yet on '{}'", cfg.instance);
+        }
+        let res = link
+            .res
+            .expect("await_controller returns once a resolution is known");
+        let sim = Sim::new(cfg.scenario)?;
+        let side = Sim::new(cfg.scenario)?;
+        let cam = Camera::new(&sim, res)?;
+        Ok(Server {
+            cfg: cfg.clone(),
+            link,
+            sim,
+            side,
+            cam,
+        })
+    }
+
     fn publish_status(
         &mut self,
         episode: u64,
@@ -247,7 +384,8 @@ impl Server {
         c: &Counters,
     ) -> Result<()> {
         let (scenario, skill) = (self.cfg.scenario, self.sim.kit().skill);
-        self.ports
+        self.link
+            .ports
             .episode_status
             .publish_with(|s| {
                 s.episode = episode;
@@ -271,31 +409,35 @@ impl Server {
             .map_err(SimError::Publish)
     }
 
-    /// Runs one episode end to end.
-    fn episode(&mut self, episode: u64, spec: &EpisodeSpec) -> Result<ServedEpisode> {
+    /// Runs one episode end to end; `index` is its position in the served list.
+    fn episode(
+        &mut self,
+        episode: u64,
+        index: usize,
+        spec: &EpisodeSpec,
+        observer: &mut dyn Observer,
+    ) -> Result<ServedEpisode> {
         let cfg = self.cfg.clone();
         let target = target::target_image(&mut self.side, &mut self.cam, spec)?;
         self.sim.reset(spec);
-        while self.ports.commands.receive().is_some() {}
-        let res = cfg.res as u16;
-        self.ports
+        while self.link.ports.commands.receive().is_some() {}
+        let res = self.cam.res();
+        self.link
+            .ports
             .tasks
             .publish_with(|t: &mut Task| {
                 t.episode = episode;
                 t.seed = spec.seed;
                 t.scenario = cfg.scenario as u32;
                 t.steps = cfg.steps;
-                t.res = res;
+                t.res = res as u16;
                 t.target_pixels_mut().copy_from_slice(&target);
             })
             .map_err(SimError::Publish)?;
-        if !await_controller(
-            &self.bus,
-            &self.ports,
-            cfg.res,
-            Some(episode),
-            cfg.command_timeout,
-        )? {
+        if !self
+            .link
+            .await_controller(Some(episode), cfg.command_timeout, observer)?
+        {
             eprintln!(
                 "hil_sim: the controller has not acknowledged episode {episode}; starting anyway"
             );
@@ -318,18 +460,20 @@ impl Server {
         let mut aborted = false;
         let mut steps_done = 0;
         for step in 0..cfg.steps {
-            metrics.update(&self.sim.truth());
+            let truth = self.sim.truth();
+            metrics.update(&truth);
             let joints: [f32; N_JOINTS] = self.sim.joints();
             let rgb = self.cam.render(&mut self.sim)?;
             let capture = mono_ns();
             let obs_seq = self
+                .link
                 .ports
                 .observations
                 .publish_with(|o: &mut Observation| {
                     o.episode = episode;
                     o.capture_ns = capture;
                     o.step = step;
-                    o.res = res;
+                    o.res = res as u16;
                     o.joints = joints;
                     o.pixels_mut().copy_from_slice(rgb);
                 })
@@ -341,7 +485,7 @@ impl Server {
             };
             let mut current = None;
             'wait: loop {
-                while let Some(sample) = self.ports.commands.receive() {
+                while let Some(sample) = self.link.ports.commands.receive() {
                     let cmd = *sample;
                     match gate.check(&cmd, episode, obs_seq) {
                         Verdict::Current(a) => {
@@ -349,7 +493,7 @@ impl Server {
                             loop_sum += ms;
                             loop_max = loop_max.max(ms);
                             answered += 1;
-                            current = Some(a);
+                            current = Some((a, cmd));
                             break 'wait;
                         }
                         // A late command still tells what the controller wants now: hold it.
@@ -360,12 +504,21 @@ impl Server {
                 if mono_ns() >= deadline {
                     break;
                 }
-                if !self.bus.wait(POLL) {
-                    return Err(SimError::Interrupted);
-                }
+                self.link.pause(observer)?;
             }
+            observer.step(&StepView {
+                index,
+                spec,
+                step,
+                steps: cfg.steps,
+                res,
+                rgb,
+                target: &target,
+                truth,
+                command: current.map(|(_, cmd)| cmd),
+            });
             let action = match current {
-                Some(a) => {
+                Some((a, _)) => {
                     last = Some((a, mono_ns()));
                     a
                 }
@@ -390,6 +543,8 @@ impl Server {
             };
             self.sim.step(&action);
             steps_done = step + 1;
+            // A command that came at once skipped the waiting (and its watching) above.
+            self.link.watch(observer)?;
             if cfg.mode == Mode::Realtime {
                 tick += period;
                 sleep_until_ns(tick);

@@ -1,0 +1,383 @@
+//! End to end: `hil_sim eval` against the real `geeco run` daemon with the tiny 64 px test
+//! model (`tests/data/tiny64_geeco-f.onnx`), a few short lockstep trials each.
+//!
+//! - the report's schema and value ranges, the printed table, a GIF and the histogram PNG;
+//! - `--jobs 2`: two shards, each with its own daemon, merged into one report;
+//! - the daemon killed (SIGKILL) or frozen (SIGSTOP) mid-run: the command fails with a message
+//!   naming the daemon, the finished trial is kept in a report marked `complete: false`, the
+//!   daemon is reaped.
+//!
+//! Every run must leave `/dev/shm` and iceoryx2's `/tmp/iceoryx2` as it found them; the tests
+//! take turns (a lock) so that one test's live resources do not show up in another's check.
+//! Each run's service prefix holds its own process id, so runs never meet on the bus.
+//!
+//! The daemon binary is `target/<profile>/geeco`, next to `hil_sim`; it is built here if
+//! missing (`cargo test -p hil_sim` alone does not build another package's binaries).
+
+use std::collections::BTreeSet;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+static TURNS: Mutex<()> = Mutex::new(());
+
+const MODEL: &str = "tests/data/tiny64_geeco-f.onnx";
+
+fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("hil_sim sits in the workspace")
+        .to_path_buf()
+}
+
+fn hil_sim() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_hil_sim"))
+}
+
+/// `target/<profile>/geeco`, built with the same profile if it is not there.
+fn geeco() -> PathBuf {
+    let path = hil_sim().with_file_name("geeco");
+    if !path.exists() {
+        let dir = hil_sim().parent().unwrap().to_path_buf();
+        let mut cmd = Command::new(env!("CARGO"));
+        cmd.current_dir(workspace())
+            .args(["build", "-p", "geeco", "--bin", "geeco"]);
+        match dir.file_name().and_then(|n| n.to_str()) {
+            Some("debug") => {}
+            Some("release") => {
+                cmd.arg("--release");
+            }
+            Some(profile) => {
+                cmd.args(["--profile", profile]);
+            }
+            None => panic!("unexpected binary folder {}", dir.display()),
+        }
+        assert!(
+            cmd.status().expect("run cargo").success(),
+            "building geeco failed"
+        );
+    }
+    path
+}
+
+fn workdir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("hil_sim-eval-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// iceoryx2's files: shared memory and its node and service records.
+fn iceoryx_files() -> BTreeSet<PathBuf> {
+    let mut found = BTreeSet::new();
+    for dir in ["/dev/shm", "/tmp/iceoryx2/nodes", "/tmp/iceoryx2/services"] {
+        for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+            let name = entry.file_name().to_string_lossy().to_string();
+            if dir != "/dev/shm" || name.starts_with("iox2_") {
+                found.insert(entry.path());
+            }
+        }
+    }
+    found
+}
+
+fn assert_nothing_left(before: &BTreeSet<PathBuf>) {
+    let left: Vec<_> = iceoryx_files().difference(before).cloned().collect();
+    assert!(
+        left.is_empty(),
+        "shared-memory resources left behind: {left:?}"
+    );
+}
+
+fn eval_cmd(report: &Path, trials: u32, steps: u32, extra: &[&str]) -> Command {
+    let mut cmd = Command::new(hil_sim());
+    cmd.current_dir(workspace())
+        .args([
+            "eval",
+            "--model",
+            MODEL,
+            "--scenario",
+            "goal2cube2-pick",
+            "--mode",
+            "lockstep",
+        ])
+        .args(["--split", "test", "--seed", "7"])
+        .args([
+            "--trials",
+            &trials.to_string(),
+            "--steps",
+            &steps.to_string(),
+        ])
+        .arg("--report")
+        .arg(report)
+        .arg("--geeco")
+        .arg(geeco())
+        .args(extra);
+    cmd
+}
+
+fn read_report(path: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(path).expect("report written"))
+        .expect("report is JSON")
+}
+
+fn text(out: &Output) -> (String, String) {
+    (
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn unit(v: &Value) -> f64 {
+    let x = v.as_f64().unwrap_or_else(|| panic!("{v} is not a number"));
+    assert!((0.0..=1.0).contains(&x), "{x} is not a fraction");
+    x
+}
+
+/// Every documented key, with its range.
+fn check_schema(r: &Value, trials: u64, steps: u64) {
+    assert_eq!(r["format"], "geeco-eval");
+    assert_eq!(r["version"], 1);
+    assert_eq!(r["scenario"], "goal2cube2-pick");
+    assert_eq!(r["mode"], "lockstep");
+    assert_eq!(r["split"], "test");
+    assert_eq!(r["seed"], 7);
+    assert_eq!(r["steps"], steps);
+    assert_eq!(r["res"], 64);
+    assert_eq!(r["model"]["variant"], "geeco-f");
+    assert_eq!(r["model"]["res"], 64);
+    assert_eq!(r["model"]["path"], MODEL);
+    assert_eq!(r["trials"], trials);
+    assert_eq!(r["trials_requested"], trials);
+    let metrics = r["metrics"].as_object().unwrap();
+    assert_eq!(
+        metrics.keys().collect::<Vec<_>>(),
+        ["pick", "place", "reach"],
+        "pick-and-place reports reach, pick, place"
+    );
+    for (name, m) in metrics {
+        let rate = unit(&m["rate"]);
+        let (lo, hi) = (unit(&m["ci95"][0]), unit(&m["ci95"][1]));
+        assert!(lo <= rate && rate <= hi, "{name}: {m}");
+        assert!(
+            (unit(&m["half_width"]) - (hi - lo) / 2.0).abs() < 1e-12,
+            "{name}"
+        );
+        assert_eq!(m["trials"], trials);
+    }
+    let l = &r["latency_ms"];
+    let q = |k: &str| {
+        l[k].as_f64()
+            .unwrap_or_else(|| panic!("latency_ms.{k}: {l}"))
+    };
+    assert!(
+        0.0 < q("p50") && q("p50") <= q("p99") && q("p99") <= q("p999"),
+        "{l}"
+    );
+    assert!(q("p999") <= q("max"), "{l}");
+    assert_eq!(l["count"], trials * steps);
+    assert_eq!(
+        r["ticks"],
+        trials * steps,
+        "the daemon acts on every lockstep frame"
+    );
+    assert_eq!(r["frames"], trials * steps);
+    assert_eq!(r["deadline_misses"], 0);
+    for k in [
+        "late_commands",
+        "missing_commands",
+        "rejected_commands",
+        "stopped_steps",
+    ] {
+        assert_eq!(r[k], 0, "{k}");
+    }
+    assert!(!r["latency_histogram"].as_array().unwrap().is_empty());
+    let episodes = r["episodes"].as_array().unwrap();
+    assert_eq!(episodes.len() as u64, trials);
+    for (k, e) in episodes.iter().enumerate() {
+        assert_eq!(e["trial"], k);
+        assert_eq!(e["steps_done"], steps);
+        assert_eq!(e["aborted"], false);
+        assert_eq!(
+            e["layout_group"], 3,
+            "the first test layout group of the dataset"
+        );
+        assert_eq!(e["dataset_index"], 12 + k as u64);
+        for m in ["reach", "pick", "goal"] {
+            assert!(e["result"][m].is_boolean());
+        }
+    }
+}
+
+#[test]
+fn lockstep_report_has_the_documented_schema() {
+    let _turn = TURNS.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iceoryx_files();
+    let dir = workdir("schema");
+    let (report, video) = (dir.join("eval.json"), dir.join("video"));
+    let out = eval_cmd(
+        &report,
+        3,
+        6,
+        &["--video", video.to_str().unwrap(), "--videos", "1"],
+    )
+    .output()
+    .unwrap();
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    let r = read_report(&report);
+    check_schema(&r, 3, 6);
+    assert_eq!(r["complete"], true);
+    assert_eq!(r["failure"], Value::Null);
+    assert_eq!(r["jobs"], 1);
+
+    // The paper's table, then the latency summary.
+    for needle in [
+        "reach |",
+        "pick |",
+        "place |",
+        " ± ",
+        "p99.9",
+        "deadline misses",
+        "late",
+    ] {
+        assert!(
+            stdout.contains(needle),
+            "'{needle}' missing from:\n{stdout}"
+        );
+    }
+    // The daemon's own report and log beside ours; one GIF; the histogram.
+    assert!(dir.join("eval.daemon.json").exists() && dir.join("eval.daemon.log").exists());
+    let gif = std::fs::read(video.join("trial_001.gif")).unwrap();
+    assert!(gif.starts_with(b"GIF89a"), "not a GIF");
+    assert!(
+        !video.join("trial_002.gif").exists(),
+        "--videos 1 films one trial"
+    );
+    let png = std::fs::read(video.join("latency_histogram.png")).unwrap();
+    assert!(png.starts_with(b"\x89PNG"));
+    assert_nothing_left(&before);
+}
+
+#[test]
+fn parallel_shards_merge_into_one_report() {
+    let _turn = TURNS.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iceoryx_files();
+    let dir = workdir("jobs");
+    let report = dir.join("eval.json");
+    let out = eval_cmd(&report, 3, 5, &["--jobs", "2"]).output().unwrap();
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    let r = read_report(&report);
+    check_schema(&r, 3, 5);
+    assert_eq!(
+        (r["complete"].clone(), r["jobs"].clone()),
+        (Value::Bool(true), 2.into())
+    );
+    // Shard 1 ran trials 1 and 3, shard 2 trial 2, each with its own daemon.
+    let s1 = read_report(&dir.join("eval.shard-1-of-2.json"));
+    let s2 = read_report(&dir.join("eval.shard-2-of-2.json"));
+    assert_eq!(
+        (s1["trials"].clone(), s2["trials"].clone()),
+        (2.into(), 1.into())
+    );
+    assert_eq!(s1["episodes"][1]["trial"], 2);
+    assert!(dir.join("eval.shard-2-of-2.daemon.json").exists());
+    assert!(stderr.contains("[shard 2/2]"), "{stderr}");
+    assert_nothing_left(&before);
+}
+
+/// Starts an eval of 3 trials, waits for trial 1 to finish, signals the daemon with `signal`,
+/// and returns the command's output (stdout, stderr, success) and its report.
+fn break_the_daemon(name: &str, signal: libc::c_int, extra: &[&str]) -> (String, bool, Value) {
+    let dir = workdir(name);
+    let report = dir.join("eval.json");
+    let mut child = eval_cmd(&report, 3, 120, extra)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let (mut log, mut pid) = (String::new(), None::<i32>);
+    for line in BufReader::new(stderr).lines() {
+        let line = line.unwrap();
+        if let Some(rest) = line.split("geeco daemon (pid ").nth(1) {
+            pid.get_or_insert_with(|| rest.split(')').next().unwrap().parse().unwrap());
+        }
+        if line.contains("trial 1/3:") {
+            let pid = pid.expect("the daemon's pid is printed at start");
+            // SAFETY: signalling the daemon that eval started for this test.
+            assert_eq!(unsafe { libc::kill(pid, signal) }, 0, "signal the daemon");
+        }
+        log += &line;
+        log.push('\n');
+    }
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "eval did not end:\n{log}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let pid = pid.unwrap();
+    assert!(
+        !Path::new(&format!("/proc/{pid}")).exists(),
+        "the daemon {pid} was not reaped"
+    );
+    (log, status.success(), read_report(&report))
+}
+
+fn check_incomplete(r: &Value, log: &str, success: bool) {
+    assert!(!success, "an incomplete run must exit non-zero:\n{log}");
+    assert!(log.contains("INCOMPLETE, 1 of 3 trials finished"), "{log}");
+    assert_eq!(r["complete"], false);
+    assert_eq!(r["trials"], 1, "the finished trial is kept");
+    assert_eq!(r["trials_requested"], 3);
+    assert_eq!(r["episodes"].as_array().unwrap().len(), 1);
+    assert_eq!(r["episodes"][0]["steps_done"], 120);
+    unit(&r["metrics"]["reach"]["rate"]);
+}
+
+#[test]
+fn a_killed_daemon_ends_the_run_and_keeps_finished_trials() {
+    let _turn = TURNS.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iceoryx_files();
+    let (log, success, r) = break_the_daemon("killed", libc::SIGKILL, &[]);
+    check_incomplete(&r, &log, success);
+    let failure = r["failure"].as_str().unwrap();
+    assert!(
+        failure.contains("geeco daemon") && failure.contains("died during trial 2 of 3"),
+        "{failure}"
+    );
+    assert!(failure.contains("SIGKILL"), "{failure}");
+    // A killed daemon writes no latency report.
+    assert_eq!(r["latency_ms"], Value::Null);
+    assert_eq!(r["model"], Value::Null);
+    assert_nothing_left(&before);
+}
+
+#[test]
+fn a_frozen_daemon_is_noticed_by_its_silence_and_stopped() {
+    let _turn = TURNS.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iceoryx_files();
+    let (log, success, r) =
+        break_the_daemon("frozen", libc::SIGSTOP, &["--heartbeat-timeout-ms", "1000"]);
+    check_incomplete(&r, &log, success);
+    let failure = r["failure"].as_str().unwrap();
+    assert!(
+        failure.contains("hangs during trial 2 of 3") && failure.contains("no heartbeat"),
+        "{failure}"
+    );
+    // Thawed and stopped with SIGTERM, it still wrote its latency report.
+    assert_eq!(r["model"]["variant"], "geeco-f");
+    assert!(r["ticks"].as_u64().unwrap() >= 120, "{}", r["ticks"]);
+    assert_nothing_left(&before);
+}
