@@ -1,0 +1,89 @@
+"""Writes a model card for a shipped ONNX policy from its training run and its evaluation report.
+
+    python3 models/scripts/model_card.py --onnx models/X.onnx --run runs/X \
+        --eval out/eval_X.json --out models/X.md [--command "..."]...
+
+Every figure in the card is read from those files (training config and summary, the
+`hil_sim eval` report); nothing is typed in by hand.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+
+import onnx
+
+
+def pct(m: dict) -> str:
+    return f"{100 * m['rate']:.1f} ± {100 * m['half_width']:.1f}"
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--onnx", required=True)
+    p.add_argument("--run", required=True, help="training run folder (config.json, summary.json)")
+    p.add_argument("--eval", required=True, action="append", help="hil_sim eval report(s)")
+    p.add_argument("--out", required=True)
+    p.add_argument("--command", action="append", default=[], help="reproduction commands, in order")
+    a = p.parse_args()
+
+    meta = {e.key: e.value for e in onnx.load(a.onnx, load_external_data=False).metadata_props}
+    cfg = json.load(open(os.path.join(a.run, "config.json")))
+    summary_path = os.path.join(a.run, "summary.json")
+    summary = json.load(open(summary_path)) if os.path.exists(summary_path) else {}
+    size_mb = os.path.getsize(a.onnx) / 1e6
+
+    lines = [
+        f"# {os.path.basename(a.onnx)}",
+        "",
+        f"GEECO variant `{meta.get('geeco.variant')}` at {meta.get('geeco.res')} px, K = {meta.get('geeco.k')}, "
+        f"lambda = {meta.get('geeco.lambda')}, trained on `{meta.get('geeco.dataset')}` "
+        f"for {meta.get('geeco.train_steps')} steps (code commit {meta.get('geeco.commit')}). "
+        f"{size_mb:.1f} MB, float32.",
+        "",
+        "## Training",
+        "",
+        f"- Data: {cfg.get('train_episodes')} training episodes ({cfg.get('train_windows')} windows) of "
+        f"`{cfg.get('scenario')}` expert demonstrations, {cfg.get('val_episodes')} validation episodes for selection.",
+        f"- Optimiser: Adam, lr {cfg.get('lr')}, batch {cfg.get('batch')}, truncated-BPTT length {cfg.get('seq_len')}, "
+        f"seed {cfg.get('seed')}; selection: {cfg.get('selection')}.",
+        f"- Machine: {platform.processor() or platform.machine()}, device {cfg.get('device')}, "
+        f"{cfg.get('threads')} thread(s), torch {cfg.get('torch')}.",
+    ]
+    for key, label in [("step", "Steps done"), ("wall_s_total", "Wall time, s"),
+                       ("best_val_action", "Best validation action loss"),
+                       ("s_per_step_median", "Median s per step"),
+                       ("windows_per_s", "Throughput, windows/s")]:
+        if key in summary:
+            v = summary[key]
+            lines.append(f"- {label}: {v:.4g}" if isinstance(v, float) else f"- {label}: {v}")
+    lines += ["", "## Closed-loop success (hil_sim eval, held-out test split)", ""]
+    for path in a.eval:
+        r = json.load(open(path))
+        m = r["metrics"]
+        names = [n for n in ("reach", "pick", "place", "push") if n in m]
+        lat = r.get("latency_ms", {})
+        lines += [
+            f"`{r['scenario']}`, {r['trials']} trials, {r['mode']}, complete: {r.get('complete')}",
+            "",
+            "| " + " | ".join(names) + " |",
+            "| " + " | ".join("---" for _ in names) + " |",
+            "| " + " | ".join(pct(m[n]) for n in names) + " |",
+            "",
+            f"Controller latency (capture to command): p50 {lat.get('p50', float('nan')):.2f} ms, "
+            f"p99 {lat.get('p99', float('nan')):.2f} ms, max {lat.get('max', float('nan')):.2f} ms; "
+            f"deadline misses {r.get('deadline_misses')}, late commands {r.get('late_commands')}, ticks {r.get('ticks')}.",
+            "",
+        ]
+    if a.command:
+        lines += ["## Reproduce", "", "```sh", *a.command, "```", ""]
+    with open(a.out, "w") as f:
+        f.write("\n".join(lines))
+    print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()

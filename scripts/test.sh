@@ -1,0 +1,10 @@
+#!/usr/bin/env bash
+# Runs every test of the project: the Rust workspace (geeco and hil_sim, headless MuJoCo) and the
+# Python training package. Installs what is missing first (scripts/setup.sh).
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+
+bash scripts/setup.sh
+cargo test --workspace --locked
+python3 -m pytest models/tests
