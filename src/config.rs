@@ -71,6 +71,10 @@ impl Default for RtConfig {
 pub struct ModelConfig {
     /// ONNX policy file (relative paths are relative to the working directory).
     pub path: PathBuf,
+    /// How tract runs it: `f32` (tract's kernels, the default), `amx-bf16x3` (convolutions on
+    /// AMX tiles, near-f32 accuracy) or `amx-bf16` (fastest, lossy); see `docs/perf.md`.
+    #[serde(default)]
+    pub engine: crate::policy::EngineOptions,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -184,6 +188,9 @@ impl Config {
         }
         if !self.model.path.is_file() {
             return Err(bad("model.path", format!("no model file at {}", self.model.path.display())));
+        }
+        if let Err(reason) = self.model.engine.check_available() {
+            return Err(bad("model.engine", reason));
         }
         if self.ipc.prefix.is_empty() || self.ipc.prefix.len() > 64 || self.ipc.prefix.contains(char::is_whitespace) {
             return Err(bad("ipc.prefix", format!("must be 1..=64 characters without spaces, got '{}'", self.ipc.prefix)));

@@ -35,7 +35,6 @@ pub struct Controller {
     episode: Option<u64>,
     frames_seq: SeqTracker,
     tasks_seq: SeqTracker,
-    last_output: Option<PolicyOutput>,
 }
 
 impl Controller {
@@ -50,13 +49,17 @@ impl Controller {
             episode: None,
             frames_seq: SeqTracker::default(),
             tasks_seq: SeqTracker::default(),
-            last_output: None,
             policy,
         }
     }
 
     pub fn policy(&self) -> &Policy {
         &self.policy
+    }
+
+    /// The policy itself, e.g. to profile a step on the prepared inputs (`geeco bench`).
+    pub fn policy_mut(&mut self) -> &mut Policy {
+        &mut self.policy
     }
 
     pub fn res(&self) -> u16 {
@@ -80,7 +83,6 @@ impl Controller {
         self.ring.clear();
         self.policy.reset();
         self.frames_seq.reset();
-        self.last_output = None;
         self.episode = Some(task.episode);
         Ok(())
     }
@@ -141,14 +143,7 @@ impl Controller {
 
     /// Runs the policy on the prepared inputs.
     pub fn infer(&mut self) -> Result<PolicyOutput, InferError> {
-        let out = self.policy.step()?;
-        self.last_output = Some(out);
-        Ok(out)
-    }
-
-    /// The last successful output of this task, for the `hold` overrun policy.
-    pub fn last_output(&self) -> Option<PolicyOutput> {
-        self.last_output
+        self.policy.step()
     }
 }
 

@@ -102,6 +102,9 @@ pub struct Daemon {
     counters: Counters,
     state: u32,
     last_frame: Option<FrameInfo>,
+    /// The last command published in this task: what `hold` repeats and `safe-stop` keeps the
+    /// gripper of.
+    last_sent: Option<PolicyOutput>,
     last_heartbeat_ns: u64,
     warned_silence: bool,
 }
@@ -109,7 +112,7 @@ pub struct Daemon {
 impl Daemon {
     /// Setup: everything that allocates or may fail happens here, before the first tick.
     pub fn new(cfg: Config, node_name: &str) -> Result<Self, DaemonError> {
-        let policy = Policy::load(&cfg.model.path)?;
+        let policy = Policy::load_with(&cfg.model.path, &cfg.model.engine)?;
         let meta = policy.meta().clone();
         log::info!(
             "model {}: {} at {} px, K = {}, hidden {}, trained {} steps on {}",
@@ -132,6 +135,7 @@ impl Daemon {
             counters: Counters::default(),
             state: controller_state::IDLE,
             last_frame: None,
+            last_sent: None,
             last_heartbeat_ns: 0,
             warned_silence: false,
             cfg,
@@ -162,6 +166,7 @@ impl Daemon {
                     self.counters.episodes += 1;
                     self.state = controller_state::RUNNING;
                     self.last_frame = None;
+                    self.last_sent = None;
                     self.warned_silence = false;
                     self.heartbeat();
                 }
@@ -217,11 +222,11 @@ impl Daemon {
             return;
         }
         if self.state == controller_state::STOPPED {
-            self.publish(&frame, &stop_output(self.ctl.last_output()), STOP_FLAGS, 0);
+            self.publish(&frame, &stop_output(self.last_sent), STOP_FLAGS, 0);
             return;
         }
         let mut timing = TickTiming { capture_ns: frame.capture_ns, receive_ns: frame.receive_ns, ..Default::default() };
-        let previous = self.ctl.last_output();
+        let previous = self.last_sent;
         self.ctl.preprocess();
         timing.preprocessed_ns = mono_ns();
         let result = self.ctl.infer();
@@ -280,9 +285,12 @@ impl Daemon {
     }
 
     fn publish(&mut self, frame: &FrameInfo, out: &PolicyOutput, flags: u32, compute_ns: u64) {
-        if let Err(error) = self.ports.commands.publish_with(|c| encode(c, frame, out, flags, compute_ns)) {
-            self.counters.publish_errors += 1;
-            self.telemetry.push(Event::PublishFailed { error });
+        match self.ports.commands.publish_with(|c| encode(c, frame, out, flags, compute_ns)) {
+            Ok(_) => self.last_sent = Some(*out),
+            Err(error) => {
+                self.counters.publish_errors += 1;
+                self.telemetry.push(Event::PublishFailed { error });
+            }
         }
     }
 
@@ -324,7 +332,7 @@ impl Daemon {
     fn shutdown(mut self) -> Result<LatencyReport, DaemonError> {
         rt::drop_priority();
         if let (Some(frame), Some(_)) = (self.last_frame, self.ctl.episode()) {
-            let hold = stop_output(self.ctl.last_output());
+            let hold = stop_output(self.last_sent);
             self.publish(&frame, &hold, cmd_flags::HOLD | cmd_flags::SAFE_STOP, 0);
         }
         self.state = controller_state::SHUTDOWN;

@@ -4,12 +4,17 @@
 //! `policy`) -> `ipc` (command out), timed by `deadline`, reported through `telemetry`.
 //! `daemon` owns the loop; `config` and `rt` are its setup. See `ARCHITECTURE.md`.
 
+#[cfg(target_arch = "x86_64")]
+pub mod amx_conv;
+pub mod bench;
 pub mod buffer;
 pub mod clock;
 pub mod config;
 pub mod controller;
 pub mod daemon;
 pub mod deadline;
+#[cfg(target_arch = "x86_64")]
+pub mod direct_conv;
 pub mod dynimg;
 pub mod ipc;
 pub mod msg;

@@ -195,6 +195,98 @@ pub struct PolicyOutput {
 
 type Plan = TypedSimplePlan;
 
+/// How tract prepares a model for this machine. The default is plain tract f32.
+///
+/// Set in the daemon config (`[model] engine`) or with `geeco bench --engine`; each choice is
+/// measured in `docs/perf.md`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum EngineOptions {
+    /// tract's own f32 kernels throughout.
+    #[default]
+    #[serde(rename = "f32")]
+    F32,
+    /// 3x3 convolutions on AMX bf16 tiles, one bf16 product per f32 product
+    /// (`crate::amx_conv`), the first layer on an exact f32 direct kernel. Fastest; about 1 %
+    /// error on the commands. Needs AMX-BF16.
+    #[serde(rename = "amx-bf16")]
+    AmxBf16,
+    /// As `AmxBf16` with split operands (three bf16 products per f32 product): near-f32
+    /// accuracy. Needs AMX-BF16.
+    #[serde(rename = "amx-bf16x3")]
+    AmxBf16x3,
+}
+
+impl EngineOptions {
+    pub const ALL: [EngineOptions; 3] = [EngineOptions::F32, EngineOptions::AmxBf16, EngineOptions::AmxBf16x3];
+
+    pub const fn name(self) -> &'static str {
+        match self {
+            EngineOptions::F32 => "f32",
+            EngineOptions::AmxBf16 => "amx-bf16",
+            EngineOptions::AmxBf16x3 => "amx-bf16x3",
+        }
+    }
+
+    /// Parses an engine name (`f32`, `amx-bf16`, `amx-bf16x3`; empty for the default).
+    pub fn parse(s: &str) -> Result<Self, String> {
+        let s = s.trim();
+        if s.is_empty() {
+            return Ok(Self::default());
+        }
+        Self::ALL.into_iter().find(|e| e.name() == s).ok_or_else(|| {
+            format!("unknown engine '{s}' (expected one of f32, amx-bf16, amx-bf16x3)")
+        })
+    }
+
+    /// Whether this machine can run the engine; the reason when it cannot.
+    pub fn check_available(&self) -> Result<(), String> {
+        let amx = match self {
+            EngineOptions::F32 => return Ok(()),
+            EngineOptions::AmxBf16 | EngineOptions::AmxBf16x3 => {
+                #[cfg(target_arch = "x86_64")]
+                {
+                    crate::amx_conv::available()
+                }
+                #[cfg(not(target_arch = "x86_64"))]
+                {
+                    false
+                }
+            }
+        };
+        if amx {
+            Ok(())
+        } else {
+            Err(format!("engine {} needs AMX-BF16, which this CPU (or kernel) does not offer", self.name()))
+        }
+    }
+
+    /// Declutters, applies the chosen rewrites and optimises `model` for this machine.
+    fn optimize(&self, model: TypedModel) -> TractResult<TypedModel> {
+        let mut model = model.into_decluttered()?;
+        if *self != EngineOptions::F32 {
+            self.check_available().map_err(TractError::msg)?;
+            #[cfg(target_arch = "x86_64")]
+            {
+                use crate::amx_conv::{rewrite, Precision};
+                let precision = if *self == EngineOptions::AmxBf16 { Precision::Bf16 } else { Precision::Bf16x3 };
+                let (amx, direct) = rewrite(&mut model, precision)?;
+                log::info!(
+                    "engine {}: {amx} convolutions on AMX bf16 tiles, {direct} on the f32 direct kernel",
+                    self.name()
+                );
+            }
+        }
+        model.optimize()?;
+        Ok(model)
+    }
+}
+
+impl core::fmt::Display for EngineOptions {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// A loaded, optimised model with its reusable execution state.
 pub struct Policy {
     meta: ModelMeta,
@@ -270,8 +362,14 @@ fn shape_matches(declared: &[Option<i64>], expected: &[usize]) -> bool {
 }
 
 impl Policy {
-    /// Loads and checks `path`, builds the optimised plan and one reusable state.
+    /// Loads and checks `path`, builds the optimised plan and one reusable state, with the
+    /// default (plain f32) engine options.
     pub fn load(path: &Path) -> Result<Self, ModelError> {
+        Self::load_with(path, &EngineOptions::default())
+    }
+
+    /// [`Policy::load`] with the given engine options.
+    pub fn load_with(path: &Path, opts: &EngineOptions) -> Result<Self, ModelError> {
         let p = path.display().to_string();
         if !path.is_file() {
             return Err(ModelError::File { path: p, reason: "no such file".into() });
@@ -370,7 +468,7 @@ impl Policy {
             let shape = input.shape(res, k, hidden);
             model.set_input_fact(i, f32::fact(&shape).into()).map_err(plan_err)?;
         }
-        let typed = model.into_optimized().map_err(plan_err)?;
+        let typed = opts.optimize(model.into_typed().map_err(plan_err)?).map_err(plan_err)?;
         for (slot, name) in OUTPUTS.iter().enumerate() {
             let fact = typed.output_fact(out_pos[slot]).map_err(plan_err)?;
             let want: usize = if slot >= OUT_H { hidden } else { 3 };
@@ -457,7 +555,7 @@ impl Policy {
 
     /// Runs one control step on the current inputs and carries the LSTM state forward.
     pub fn step(&mut self) -> Result<PolicyOutput, InferError> {
-        let values: TVec<TValue> = self.inputs.iter().map(|(_, t)| t.clone().into_tvalue()).collect();
+        let values = self.input_values();
         let outputs = match self.state.run(values) {
             Ok(o) => o,
             Err(e) => {
@@ -465,6 +563,41 @@ impl Policy {
                 return Err(InferError::Engine);
             }
         };
+        self.finish(outputs)
+    }
+
+    /// Runs one control step like [`Policy::step`] and times every node of the plan, in plan
+    /// order. For profiling (`geeco bench --profile`): it allocates, so not for the tick.
+    pub fn step_profiled(&mut self) -> Result<(PolicyOutput, Vec<NodeTime>), InferError> {
+        let values = self.input_values();
+        let mut times = Vec::new();
+        let outputs = self.state.run_plan_with_eval(values, |ctx, op_state, node, inputs| {
+            let t0 = std::time::Instant::now();
+            let r = tract_onnx::tract_core::plan::eval(ctx, op_state, node, inputs);
+            times.push(NodeTime {
+                name: node.name.clone(),
+                op: node.op().name().to_string(),
+                info: node.op().info().map(|i| i.join("; ")).unwrap_or_default(),
+                ns: t0.elapsed().as_nanos() as u64,
+            });
+            r
+        });
+        let outputs = match outputs {
+            Ok(o) => o,
+            Err(e) => {
+                log::error!("tract failed on model {}: {e:#}", self.meta.path);
+                return Err(InferError::Engine);
+            }
+        };
+        Ok((self.finish(outputs)?, times))
+    }
+
+    fn input_values(&self) -> TVec<TValue> {
+        self.inputs.iter().map(|(_, t)| t.clone().into_tvalue()).collect()
+    }
+
+    /// Decodes the outputs of one call and carries the LSTM state into the next call's inputs.
+    fn finish(&mut self, outputs: TVec<TValue>) -> Result<PolicyOutput, InferError> {
         let vec3 = |slot: usize| -> Result<[f32; 3], InferError> {
             let view = outputs[self.out_pos[slot]].to_plain_array_view::<f32>().map_err(|_| InferError::Engine)?;
             let mut it = view.iter().copied();
@@ -503,6 +636,18 @@ impl Policy {
     }
 }
 
+/// Wall time of one node of the plan in one profiled step.
+#[derive(Debug, Clone)]
+pub struct NodeTime {
+    /// Node name in the optimised graph (derived from the ONNX node names).
+    pub name: String,
+    /// tract operator, e.g. `OptMatMul`, `LazyIm2col`, `DirectSpatialConv`.
+    pub op: String,
+    /// The operator's own description (kernel, geometry).
+    pub info: String,
+    pub ns: u64,
+}
+
 /// Index of the largest of three logits (the first one on ties).
 fn argmax3(v: &[f32; 3]) -> usize {
     let mut best = 0;
@@ -530,6 +675,17 @@ mod tests {
         for v in Variant::ALL {
             assert_eq!(Variant::from_name(v.name()), Some(v));
         }
+    }
+
+    #[test]
+    fn engine_names_round_trip_in_parse_and_serde() {
+        for e in EngineOptions::ALL {
+            assert_eq!(EngineOptions::parse(e.name()), Ok(e));
+            let toml = toml::to_string(&std::collections::BTreeMap::from([("engine", e)])).unwrap();
+            assert_eq!(toml.trim(), format!("engine = \"{}\"", e.name()));
+        }
+        assert_eq!(EngineOptions::parse(""), Ok(EngineOptions::F32));
+        assert!(EngineOptions::parse("f16").unwrap_err().contains("amx-bf16x3"));
     }
 
     #[test]

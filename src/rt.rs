@@ -37,8 +37,31 @@ fn last_os_error() -> String {
     std::io::Error::last_os_error().to_string()
 }
 
-/// Applies `cfg` to the calling thread (and `mlockall` to the process).
+/// Makes the allocator keep freed memory in the process instead of handing it back to the
+/// kernel; `false` where the C library has no such setting.
+///
+/// Why: tract allocates every intermediate tensor on every run (8 MB for one 32-channel
+/// 256 x 256 feature map). By default glibc serves blocks above its mmap threshold with a
+/// fresh `mmap` and unmaps them on free, so every tick page-faults through tens of MB again
+/// (measured: the first convolution of a 256 px encoder took 4.2 ms instead of 1.6 ms). With
+/// the threshold at its maximum (32 MiB) and trimming off, the blocks stay in the heap and the
+/// next tick reuses the same, already-mapped (and, after `mlockall`, locked) pages.
+pub fn retain_freed_memory() -> bool {
+    #[cfg(target_env = "gnu")]
+    {
+        // SAFETY: mallopt only changes allocator parameters; -1 disables trimming.
+        unsafe { libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20) == 1 && libc::mallopt(libc::M_TRIM_THRESHOLD, -1) == 1 }
+    }
+    #[cfg(not(target_env = "gnu"))]
+    false
+}
+
+/// Applies `cfg` to the calling thread (and `mlockall` and [`retain_freed_memory`] to the
+/// process).
 pub fn apply(cfg: &RtConfig) -> Granted {
+    if !retain_freed_memory() {
+        log::warn!("cannot make the allocator keep freed memory; large tensors may page-fault on every tick");
+    }
     let mut g = Granted { mlockall: false, priority: 0, cpu: -1 };
     if cfg.mlockall {
         // SAFETY: plain syscall with flag arguments.

@@ -44,13 +44,16 @@ fn workdir(name: &str) -> PathBuf {
     dir
 }
 
-fn start_daemon(dir: &Path, prefix: &str) -> Daemon {
+/// Generous deadlines: the loop never overruns.
+const LOCKSTEP_LOOP: &str = "period_ms = 1000.0\ndeadline_ms = 1000.0\nmax_frame_age_ms = 1000.0\npoll_us = 100\n";
+
+fn start_daemon(dir: &Path, prefix: &str, loop_cfg: &str) -> Daemon {
     let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tiny_geeco-f.onnx");
     let cfg = dir.join("daemon.toml");
     std::fs::write(
         &cfg,
         format!(
-            "[loop]\nperiod_ms = 1000.0\ndeadline_ms = 1000.0\nmax_frame_age_ms = 1000.0\npoll_us = 100\n\
+            "[loop]\n{loop_cfg}\
              [rt]\nmlockall = false\npriority = 0\ncpu = -1\n\
              [model]\npath = \"{}\"\n[ipc]\nprefix = \"{prefix}\"\n[telemetry]\nreport = \"{}\"\n",
             model.display(),
@@ -100,19 +103,7 @@ fn fill_frame(o: &mut Observation, step: u32) {
     }
 }
 
-fn next_command(ports: &RobotPorts, timeout: Duration) -> Option<Command> {
-    wait_for(timeout, || ports.commands.receive().map(|s| *s))
-}
-
-#[test]
-fn daemon_answers_good_frames_and_rejects_bad_ones_across_processes() {
-    let prefix = format!("geeco-test-{}-ipc", std::process::id());
-    let dir = workdir("ipc");
-    let bus = Bus::new(&format!("robot-{}", std::process::id())).unwrap();
-    let mut ports = bus.robot_ports(&ServiceNames::new(&prefix)).unwrap();
-    let daemon = start_daemon(&dir, &prefix);
-    wait_state(&ports, controller_state::IDLE, &daemon);
-
+fn send_task(ports: &mut RobotPorts) {
     ports
         .tasks
         .publish_with(|t| {
@@ -124,6 +115,21 @@ fn daemon_answers_good_frames_and_rejects_bad_ones_across_processes() {
             t.target_pixels_mut().fill(128);
         })
         .unwrap();
+}
+
+fn next_command(ports: &RobotPorts, timeout: Duration) -> Option<Command> {
+    wait_for(timeout, || ports.commands.receive().map(|s| *s))
+}
+
+#[test]
+fn daemon_answers_good_frames_and_rejects_bad_ones_across_processes() {
+    let prefix = format!("geeco-test-{}-ipc", std::process::id());
+    let dir = workdir("ipc");
+    let bus = Bus::new(&format!("robot-{}", std::process::id())).unwrap();
+    let mut ports = bus.robot_ports(&ServiceNames::new(&prefix)).unwrap();
+    let daemon = start_daemon(&dir, &prefix, LOCKSTEP_LOOP);
+    wait_state(&ports, controller_state::IDLE, &daemon);
+    send_task(&mut ports);
     wait_state(&ports, controller_state::RUNNING, &daemon);
 
     let mut step = 0u32;
@@ -209,4 +215,62 @@ fn daemon_answers_good_frames_and_rejects_bad_ones_across_processes() {
     assert!(log.contains("repeated sequence number") && log.contains("NaN"), "reasons not logged:\n{log}");
     drop(daemon);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Starts a daemon whose deadline every tick misses (1 us), sends a task and `frames` frames,
+/// and returns the commands that came back (waiting up to `wait` for each).
+fn overrun_run(name: &str, policy: &str, frames: u32, wait: Duration) -> (Vec<Command>, Vec<u32>) {
+    let prefix = format!("geeco-test-{}-{name}", std::process::id());
+    let dir = workdir(name);
+    let bus = Bus::new(&format!("robot-{name}-{}", std::process::id())).unwrap();
+    let mut ports = bus.robot_ports(&ServiceNames::new(&prefix)).unwrap();
+    let loop_cfg = format!(
+        "period_ms = 40.0\ndeadline_ms = 0.001\nmax_frame_age_ms = 1000.0\npoll_us = 100\noverrun = \"{policy}\"\n"
+    );
+    let daemon = start_daemon(&dir, &prefix, &loop_cfg);
+    wait_state(&ports, controller_state::IDLE, &daemon);
+    send_task(&mut ports);
+    wait_state(&ports, controller_state::RUNNING, &daemon);
+    let mut cmds = Vec::new();
+    for step in 0..frames {
+        ports.observations.publish_with(|o| fill_frame(o, step)).unwrap();
+        if let Some(c) = next_command(&ports, wait) {
+            cmds.push(c);
+        }
+    }
+    let mut states = Vec::new();
+    while let Some(s) = ports.controller_status.receive() {
+        states.push(s.state);
+    }
+    drop(daemon);
+    let _ = std::fs::remove_dir_all(&dir);
+    (cmds, states)
+}
+
+#[test]
+fn overrun_hold_repeats_the_last_sent_command_flagged() {
+    let (cmds, _) = overrun_run("hold", "hold", 4, Duration::from_secs(20));
+    assert_eq!(cmds.len(), 4, "hold must answer every frame");
+    for c in &cmds {
+        assert_eq!(c.flags & (cmd_flags::HOLD | cmd_flags::LATE), cmd_flags::HOLD | cmd_flags::LATE, "{c:?}");
+        // Nothing was ever sent on time, so what is held is the stop command.
+        assert_eq!(c.dee, [0.0; 3]);
+    }
+}
+
+#[test]
+fn overrun_skip_publishes_nothing() {
+    let (cmds, _) = overrun_run("skip", "skip", 4, Duration::from_millis(500));
+    assert!(cmds.is_empty(), "skip answered late frames: {cmds:?}");
+}
+
+#[test]
+fn overrun_safe_stop_latches_until_the_next_task() {
+    let (cmds, states) = overrun_run("safestop", "safe-stop", 3, Duration::from_secs(20));
+    assert_eq!(cmds.len(), 3);
+    assert!(cmds.iter().all(|c| c.flags & cmd_flags::SAFE_STOP != 0 && c.dee == [0.0; 3]), "{cmds:?}");
+    assert_ne!(cmds[0].flags & cmd_flags::LATE, 0);
+    // Later frames are answered by the latched stop without running the policy.
+    assert_eq!(cmds[2].flags & cmd_flags::LATE, 0);
+    assert!(states.contains(&controller_state::STOPPED), "no STOPPED heartbeat: {states:?}");
 }

@@ -1,0 +1,82 @@
+//! A wrong model fails at start-up with a message that names what was expected and what was
+//! found. Each case takes the committed tiny GEECO-F model, breaks one thing in its ONNX
+//! protobuf, and checks `Policy::load`'s error.
+
+use std::path::{Path, PathBuf};
+
+use geeco::policy::Policy;
+use prost::Message;
+use tract_onnx::pb::{ModelProto, StringStringEntryProto};
+
+fn tiny() -> ModelProto {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tiny_geeco-f.onnx");
+    ModelProto::decode(std::fs::read(path).unwrap().as_slice()).unwrap()
+}
+
+fn set_meta(m: &mut ModelProto, key: &str, value: &str) {
+    m.metadata_props.retain(|e| e.key != key);
+    m.metadata_props.push(StringStringEntryProto { key: key.into(), value: value.into() });
+}
+
+fn load_broken(name: &str, m: &ModelProto) -> String {
+    let dir = std::env::temp_dir().join(format!("geeco-model-errors-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path: PathBuf = dir.join(format!("{name}.onnx"));
+    std::fs::write(&path, m.encode_to_vec()).unwrap();
+    let err = Policy::load(&path).err().unwrap_or_else(|| panic!("{name}: a broken model loaded"));
+    err.to_string()
+}
+
+fn assert_mentions(msg: &str, needles: &[&str]) {
+    for n in needles {
+        assert!(msg.contains(n), "error '{msg}' does not mention '{n}'");
+    }
+}
+
+#[test]
+fn unknown_variant_is_named() {
+    let mut m = tiny();
+    set_meta(&mut m, "geeco.variant", "geeco-x");
+    assert_mentions(&load_broken("variant", &m), &["unknown variant 'geeco-x'", "geeco-f, geeco-d"]);
+}
+
+#[test]
+fn missing_metadata_is_named() {
+    let mut m = tiny();
+    m.metadata_props.retain(|e| e.key != "geeco.res");
+    assert_mentions(&load_broken("no_res", &m), &["no metadata key 'geeco.res'"]);
+}
+
+#[test]
+fn resolution_that_disagrees_with_the_input_shapes_is_reported() {
+    let mut m = tiny();
+    set_meta(&mut m, "geeco.res", "64");
+    assert_mentions(&load_broken("res", &m), &["input 'obs'", "[1, 3, 16, 16]", "expected [1, 3, 64, 64]"]);
+}
+
+#[test]
+fn inputs_of_another_variant_are_reported() {
+    let mut m = tiny();
+    set_meta(&mut m, "geeco.variant", "geeco-d");
+    assert_mentions(
+        &load_broken("inputs", &m),
+        &["(geeco-d)", "obs, dyn, diff, joints, h, c", "expected [obs, diff, joints, h, c]"],
+    );
+}
+
+#[test]
+fn missing_output_is_reported() {
+    let mut m = tiny();
+    m.graph.as_mut().unwrap().output.retain(|o| o.name != "aux_obj");
+    assert_mentions(&load_broken("outputs", &m), &["outputs are [", "expected [dee, grip_logits, aux_ee, aux_obj"]);
+}
+
+#[test]
+fn a_file_that_is_not_onnx_is_reported() {
+    let dir = std::env::temp_dir().join(format!("geeco-model-errors-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("garbage.onnx");
+    std::fs::write(&path, b"this is not a protobuf").unwrap();
+    let msg = Policy::load(&path).err().expect("garbage must not load").to_string();
+    assert_mentions(&msg, &["garbage.onnx", "not a readable ONNX file"]);
+}
