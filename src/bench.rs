@@ -165,7 +165,6 @@ pub struct Stats {
     pub p50: f64,
     pub p99: f64,
     pub max: f64,
-    pub mean: f64,
 }
 
 impl Stats {
@@ -173,8 +172,7 @@ impl Stats {
     fn of(ns: &mut [u64]) -> Self {
         ns.sort_unstable();
         let q = |p: f64| ns[((p * ns.len() as f64).ceil() as usize).clamp(1, ns.len()) - 1] as f64 / 1e6;
-        let mean = ns.iter().sum::<u64>() as f64 / ns.len() as f64 / 1e6;
-        Self { p50: q(0.5), p99: q(0.99), max: ns[ns.len() - 1] as f64 / 1e6, mean }
+        Self { p50: q(0.5), p99: q(0.99), max: ns[ns.len() - 1] as f64 / 1e6 }
     }
 }
 
@@ -702,7 +700,7 @@ fn ort_bench(args: &BenchArgs, path: &Path, cpu: usize, fifo: bool) -> Result<St
     let get = |k: &str| {
         v.get(k).and_then(|x| x.as_f64()).ok_or_else(|| BenchError::Ort(format!("no '{k}' in its output")))
     };
-    Ok(Stats { p50: get("p50_ms")?, p99: get("p99_ms")?, max: get("max_ms")?, mean: get("mean_ms")? })
+    Ok(Stats { p50: get("p50_ms")?, p99: get("p99_ms")?, max: get("max_ms")? })
 }
 
 fn print_row(r: &BenchResult, header: bool) {
