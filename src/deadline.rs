@@ -9,7 +9,7 @@
 //! Histograms have 10 us buckets up to 200 ms plus an overflow bucket and an exact maximum;
 //! they are allocated once and never allocate when recording.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Bucket width, ns.
 const BUCKET_NS: u64 = 10_000;
@@ -26,7 +26,7 @@ pub struct Histogram {
 }
 
 /// Percentiles of a histogram, ms (each bucket reports its upper edge; `max` is exact).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 pub struct Summary {
     pub count: u64,
     pub mean: f64,

@@ -19,18 +19,8 @@ use crate::server::{Mode, ServedEpisode};
 pub const FORMAT: &str = "geeco-eval";
 pub const VERSION: u32 = 1;
 
-/// Latency percentiles, ms (the daemon's `latency_ms`: each percentile is the upper edge of
-/// its 10 us bucket, `max` is exact).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Latency {
-    pub count: u64,
-    pub mean: f64,
-    pub p50: f64,
-    pub p90: f64,
-    pub p99: f64,
-    pub p999: f64,
-    pub max: f64,
-}
+/// Latency percentiles, ms: the daemon's own `latency_ms` summary type, so the two never drift.
+pub use geeco::deadline::Summary as Latency;
 
 /// What `eval` takes from a daemon's latency report (`geeco::daemon::LatencyReport`).
 #[derive(Debug, Clone, PartialEq)]
