@@ -66,6 +66,7 @@ pub fn recorder_throughput(scenario: Scenario, res: usize, episodes: u64) -> Res
         res,
         steps: crate::episode::RECORD_STEPS,
         seed: 1,
+        noise: crate::episode::ActionNoise::NONE,
         out: out.clone(),
         progress: false,
     };

@@ -12,6 +12,7 @@ use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
+use crate::episode::ActionNoise;
 use crate::layout::TaskSpec;
 
 pub const FORMAT: &str = "geeco-demos";
@@ -124,11 +125,14 @@ pub struct Meta {
     pub res: usize,
     pub steps: u32,
     pub seed: u64,
+    /// Execution noise of the expert (absent in datasets recorded before it existed: none).
+    #[serde(default)]
+    pub noise: ActionNoise,
     pub episodes: Vec<EpisodeEntry>,
 }
 
 impl Meta {
-    pub fn new(scenario: &str, res: usize, steps: u32, seed: u64) -> Self {
+    pub fn new(scenario: &str, res: usize, steps: u32, seed: u64, noise: ActionNoise) -> Self {
         Self {
             format: FORMAT.into(),
             version: VERSION,
@@ -136,15 +140,16 @@ impl Meta {
             res,
             steps,
             seed,
+            noise,
             episodes: Vec::new(),
         }
     }
 
-    /// "scenario S, R px, T steps, seed X": what must match to resume into a folder.
+    /// "scenario S, R px, T steps, seed X, noise N": what must match to resume into a folder.
     pub fn identity(&self) -> String {
         format!(
-            "scenario {}, {} px, {} steps, seed {}",
-            self.scenario, self.res, self.steps, self.seed
+            "scenario {}, {} px, {} steps, seed {}, noise sigma {} rate {}",
+            self.scenario, self.res, self.steps, self.seed, self.noise.sigma, self.noise.rate
         )
     }
 

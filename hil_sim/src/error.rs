@@ -18,6 +18,12 @@ pub enum SimError {
     },
     #[error("cannot open an offscreen renderer (EGL on Mesa; run scripts/setup_mujoco.sh): {0}")]
     Renderer(#[from] mujoco_rs::prelude::RendererError),
+    #[error("noise {what} must be in {expected}, got {value}")]
+    Noise {
+        what: &'static str,
+        expected: &'static str,
+        value: f64,
+    },
     #[error("resolution {0} px is not supported (one of 16, 64, 128, 256)")]
     Resolution(usize),
     #[error("{path}: {source}")]

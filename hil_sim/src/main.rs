@@ -9,7 +9,7 @@ use clap::{Parser, Subcommand};
 use hil_sim::bench::{recorder_throughput, time_resolution, BENCH_RES};
 use hil_sim::camera::{check_res, write_png, Camera};
 use hil_sim::dataset::verify;
-use hil_sim::episode::{run_expert, EVAL_STEPS, RECORD_STEPS};
+use hil_sim::episode::{run_expert, ActionNoise, EVAL_STEPS, RECORD_STEPS};
 use hil_sim::error::{Result, SimError};
 use hil_sim::eval::{self, EvalArgs};
 use hil_sim::expert::Expert;
@@ -67,6 +67,14 @@ enum Command {
         /// Dataset folder (created if missing).
         #[arg(long)]
         out: PathBuf,
+        /// Perturb the executed command by N(0, SIGMA^2) command units per axis while the
+        /// expert moves through free space; the label stays the clean command (DART-style
+        /// noise injection, so the data shows recoveries). 0 = none.
+        #[arg(long, default_value_t = 0.0)]
+        noise: f64,
+        /// Probability per free-space step that --noise is applied.
+        #[arg(long, default_value_t = 0.3)]
+        noise_rate: f64,
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
@@ -154,7 +162,7 @@ fn run_expert_cmd(
     let mut sim = Sim::new(scenario)?;
     let mut tally = Tally::default();
     for spec in random_specs(scenario, seed, episodes) {
-        tally.add(&run_expert(&mut sim, &spec, steps, |_, _, _| Ok(()))?);
+        tally.add(&run_expert(&mut sim, &spec, steps, ActionNoise::NONE, |_, _, _| Ok(()))?);
     }
     let skill = sim.kit().skill;
     println!("expert on {scenario}: {episodes} episodes of {steps} steps, seed {seed}");
@@ -244,6 +252,8 @@ fn run(cli: Cli) -> Result<bool> {
             seed,
             steps,
             out,
+            noise,
+            noise_rate,
             quiet,
         } => {
             let cfg = RecordConfig {
@@ -252,6 +262,7 @@ fn run(cli: Cli) -> Result<bool> {
                 res,
                 steps,
                 seed,
+                noise: ActionNoise::new(noise, noise_rate)?,
                 out,
                 progress: !quiet,
             };

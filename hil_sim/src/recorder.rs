@@ -22,7 +22,7 @@ use crate::dataset::{
     episode_file, sha256_hex, verified_bytes, DatasetError, EpisodeData, EpisodeEntry, Meta, Split,
     EPISODE_DIR,
 };
-use crate::episode::run_expert;
+use crate::episode::{run_expert, ActionNoise};
 use crate::error::{Result, SimError};
 use crate::layout::{EpisodeSpec, TaskSpec};
 use crate::metrics::EpisodeResult;
@@ -41,6 +41,8 @@ pub struct RecordConfig {
     pub res: usize,
     pub steps: u32,
     pub seed: u64,
+    /// Perturbation of the executed commands (labels stay clean).
+    pub noise: ActionNoise,
     pub out: PathBuf,
     /// Draw a progress bar on stderr (when it is a terminal).
     pub progress: bool,
@@ -99,9 +101,10 @@ pub fn record_episode(
     cam: &mut Camera,
     spec: &EpisodeSpec,
     steps: u32,
+    noise: ActionNoise,
 ) -> Result<(EpisodeData, EpisodeResult)> {
     let mut data = EpisodeData::with_capacity(steps as usize, cam.res());
-    let result = run_expert(sim, spec, steps, |sim, _step, action| {
+    let result = run_expert(sim, spec, steps, noise, |sim, _step, action| {
         let truth = sim.truth();
         let joints = sim.joints();
         data.rgb.extend_from_slice(cam.render(sim)?);
@@ -133,7 +136,7 @@ fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
 
 /// Loads the folder's metadata for resuming, or starts a new one.
 fn open_meta(cfg: &RecordConfig) -> Result<Meta> {
-    let fresh = Meta::new(cfg.scenario.name(), cfg.res, cfg.steps, cfg.seed);
+    let fresh = Meta::new(cfg.scenario.name(), cfg.res, cfg.steps, cfg.seed, cfg.noise);
     if !cfg.out.join(crate::dataset::META_FILE).exists() {
         return Ok(fresh);
     }
@@ -199,7 +202,7 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordSummary> {
         for attempt in 0..MAX_ATTEMPTS {
             let spec = slot.spec(cfg.scenario, cfg.seed, attempt);
             seed = spec.seed;
-            let (d, r) = record_episode(&mut sim, &mut cam, &spec, cfg.steps)?;
+            let (d, r) = record_episode(&mut sim, &mut cam, &spec, cfg.steps, cfg.noise)?;
             (data, result) = (Some(d), Some(r));
             if r.goal {
                 break;

@@ -30,6 +30,14 @@ impl SplitMix64 {
         lo + (hi - lo) * self.next_f64()
     }
 
+    /// Standard normal (Box-Muller; one of the pair is drawn per call, which keeps the stream
+    /// simple at the price of a second uniform).
+    pub fn normal(&mut self) -> f64 {
+        let u1 = 1.0 - self.next_f64(); // (0, 1]: ln is finite
+        let u2 = self.next_f64();
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+
     /// Uniform integer in [0, n); `n` must be positive. Uses rejection, so no modulo bias.
     pub fn below(&mut self, n: u64) -> u64 {
         assert!(n > 0, "below(0)");

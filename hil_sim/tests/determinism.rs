@@ -2,6 +2,7 @@
 
 use hil_sim::camera::Camera;
 use hil_sim::dataset::sha256_hex;
+use hil_sim::episode::{run_expert, ActionNoise, RECORD_STEPS};
 use hil_sim::expert::Expert;
 use hil_sim::layout::EpisodeSpec;
 use hil_sim::scenario::Scenario;
@@ -46,10 +47,11 @@ fn reset_clears_the_previous_episode() {
     let fresh = frame_hashes(scenario, 5, 20);
     let mut sim = Sim::new(scenario).unwrap();
     let mut cam = Camera::new(&sim, 64).unwrap();
-    hil_sim::episode::run_expert(
+    run_expert(
         &mut sim,
         &EpisodeSpec::from_seed(scenario, 99),
         50,
+        ActionNoise::NONE,
         |_, _, _| Ok(()),
     )
     .unwrap();
@@ -64,4 +66,53 @@ fn reset_clears_the_previous_episode() {
         let action = expert.act(&sim.truth());
         sim.step(&action);
     }
+}
+
+/// The grip-site path and the recorded labels of one expert run.
+fn expert_run(seed: u64, noise: ActionNoise) -> (Vec<[f64; 3]>, Vec<[f64; 3]>, bool) {
+    let scenario = Scenario::Goal2Cube2Pick;
+    let mut sim = Sim::new(scenario).unwrap();
+    let (mut path, mut labels) = (Vec::new(), Vec::new());
+    let result = run_expert(
+        &mut sim,
+        &EpisodeSpec::from_seed(scenario, seed),
+        RECORD_STEPS,
+        noise,
+        |sim, _, action| {
+            path.push(sim.truth().ee);
+            labels.push(action.delta);
+            Ok(())
+        },
+    )
+    .unwrap();
+    (path, labels, result.goal)
+}
+
+#[test]
+fn execution_noise_is_seeded_moves_the_arm_and_keeps_labels_clean() {
+    let noise = ActionNoise::new(0.5, 0.3).unwrap();
+    let (clean, clean_labels, clean_ok) = expert_run(3, ActionNoise::NONE);
+    let (a, a_labels, a_ok) = expert_run(3, noise);
+    let (b, _, _) = expert_run(3, noise);
+    assert_eq!(a, b, "the same seed must give the same perturbations");
+    assert!(clean_ok && a_ok, "the expert succeeds with and without noise on this seed");
+    let moved = clean
+        .iter()
+        .zip(&a)
+        .map(|(p, q)| (0..3).map(|i| (p[i] - q[i]).powi(2)).sum::<f64>().sqrt())
+        .fold(0.0, f64::max);
+    assert!(moved > 0.005, "noise must perturb the path (max deviation {moved} m)");
+    // The label is the clean expert's answer to the state it saw: the first step (same state in
+    // both runs) has the same label; later labels differ because the states do.
+    assert_eq!(clean_labels[0], a_labels[0]);
+    assert_ne!(clean_labels, a_labels);
+}
+
+#[test]
+fn bad_noise_settings_are_rejected_with_the_value() {
+    for (sigma, rate) in [(-0.1, 0.3), (f64::NAN, 0.3), (0.5, 1.5), (0.5, f64::NAN), (3.0, 0.1)] {
+        let err = ActionNoise::new(sigma, rate).unwrap_err().to_string();
+        assert!(err.starts_with("noise "), "{err}");
+    }
+    assert!(ActionNoise::new(0.0, 0.0).unwrap().is_none());
 }

@@ -19,6 +19,7 @@ fn config(out: &Path, episodes: u64) -> RecordConfig {
         res: 16,
         steps: 100,
         seed: 7,
+        noise: hil_sim::episode::ActionNoise::NONE,
         out: out.to_path_buf(),
         progress: false,
     }

@@ -87,6 +87,15 @@ def parse_args(argv=None):
                    help="regress the unclipped expert command (default: clipped to [-1, 1])")
     p.add_argument("--channels-last", default="auto", choices=("auto", "yes", "no"),
                    help="channels-last conv weights (auto: on for CPU, where oneDNN is faster)")
+    p.add_argument("--amp", default="off", choices=("off", "bf16"),
+                   help="bf16 autocast for the forward pass (weights, optimiser and validation "
+                        "stay float32); on CPUs with AMX (this one) a step is about 2x faster")
+    p.add_argument("--init-from", default=None, metavar="CKPT",
+                   help="start a fresh run from this checkpoint's weights (same variant, res, "
+                        "width, hidden), e.g. another task's best.pt; optimiser starts anew")
+    p.add_argument("--keep-every", type=int, default=0,
+                   help="also keep the weights every N steps as step_N.pt (for closed-loop "
+                        "selection with hil_sim eval --split val); 0 = off")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     return p.parse_args(argv)
 
@@ -234,7 +243,8 @@ def main(argv=None):
         "threads": threads, "torch": torch.__version__, "commit": git_commit(),
         "selection": "lowest validation action loss (MSE dee + CE grip)",
         "aux_frame_training": "normalised: (q_world - aux_centre) / aux_scale",
-        "channels_last": channels_last,
+        "channels_last": channels_last, "amp": args.amp,
+        "init_from": os.path.abspath(args.init_from) if args.init_from else None,
     }
     if resume:
         with open(cfg_path) as f:
@@ -273,6 +283,17 @@ def main(argv=None):
                 batcher.needs_warmup = False
                 torch.set_rng_state(st["torch_rng"])
         log.info("resumed at step %d (best val %.4f)", step, best)
+    if args.init_from and not resume:
+        init = torch.load(args.init_from, map_location=dev, weights_only=False)
+        if init.get("net") != net_cfg.to_dict():
+            raise SystemExit(f"--init-from {args.init_from}: its network {init.get('net')} "
+                             f"differs from this run's {net_cfg.to_dict()}")
+        model.load_state_dict(init["model"])
+        run_cfg["init_from_step"] = init.get("step")
+        run_cfg["init_from_dataset"] = (init.get("config") or {}).get("dataset")
+        if dist_.main:
+            _write_json(cfg_path, run_cfg)
+        log.info("initialised from %s (step %s)", args.init_from, init.get("step"))
     if batcher.needs_warmup:
         h, c = warmup_streams(model, ds, batcher, h, c, dev)
 
@@ -337,18 +358,21 @@ def main(argv=None):
             chunk = batcher.next()
             inp, tgt = ds.gather(chunk.g, dev)
             reset = torch.from_numpy(chunk.reset).to(dev)
-            out, h, c = train_model(inp, h, c, reset)
-            loss, parts = loss_fn(out, tgt, args.lam)
+            with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=args.amp == "bf16"):
+                out, h, c = train_model(inp, h, c, reset)
+            loss, parts = loss_fn({k: v.float() for k, v in out.items()}, tgt, args.lam)
             opt.zero_grad(set_to_none=True)
             loss.backward()
+            grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), math.inf)
             opt.step()
-            h, c = h.detach(), c.detach()
+            h, c = h.detach().float(), c.detach().float()
             step += 1
             step_times.append(time.perf_counter() - ts)
             n_log += chunk.g.size
             if dist_.main and (step % args.log_every == 0 or step == args.steps):
                 dt = time.perf_counter() - t_log
                 rec = {"step": step, "loss": float(loss.detach()), **{k: float(v) for k, v in parts.items()},
+                       "grad_norm": float(grad_norm),
                        "windows_per_s": n_log * dist_.world / dt, "wall_s": time.time() - t_start}
                 metrics.write(json.dumps(rec) + "\n")
                 metrics.flush()
@@ -365,6 +389,9 @@ def main(argv=None):
                 dist_.barrier()
             if step % args.ckpt_every == 0:
                 save_last()
+            if args.keep_every and step % args.keep_every == 0 and dist_.main:
+                _atomic_save({"model": model.state_dict(), "step": step, "net": net_cfg.to_dict(),
+                              "config": run_cfg}, os.path.join(args.out, f"step_{step}.pt"))
             if args.max_minutes and time.time() - t_start > 60 * args.max_minutes:
                 log.info("--max-minutes reached at step %d", step)
                 break

@@ -60,3 +60,34 @@ def test_resume_refuses_other_config(dataset_dir, tmp_path):
         assert "seq_len" in str(e)
     else:
         raise AssertionError("resume with a different seq_len must fail")
+
+
+def test_bf16_autocast_warm_start_and_kept_snapshots(dataset_dir, tmp_path):
+    base, warm = tmp_path / "base", tmp_path / "warm"
+    run(dataset_dir, base, 10)
+    run(dataset_dir, warm, 20, "--amp", "bf16", "--init-from", str(base / "best.pt"),
+        "--keep-every", "10")
+    tr, _ = losses(warm)
+    assert all(np.isfinite(tr)) and np.mean(tr[-5:]) < np.mean(tr[:5]), tr
+    recs = [json.loads(x) for x in open(warm / "metrics.jsonl")]
+    assert all(r["grad_norm"] > 0 for r in recs if "loss" in r)
+    cfg = json.load(open(warm / "config.json"))
+    assert cfg["amp"] == "bf16" and cfg["init_from_step"] == 10
+    assert (warm / "step_10.pt").exists() and (warm / "step_20.pt").exists()
+    # the first training step of the warm run starts from the base weights, not from a new draw
+    w0 = torch.load(base / "best.pt", weights_only=False)["model"]
+    w1 = torch.load(warm / "step_10.pt", weights_only=False)["model"]
+    key = "enc_obs.layers.0.conv.weight"
+    assert (w1[key] - w0[key]).abs().max() < (w0[key].abs().max())
+
+
+def test_init_from_refuses_another_network(dataset_dir, tmp_path):
+    base = tmp_path / "base"
+    run(dataset_dir, base, 2)
+    try:
+        run(dataset_dir, tmp_path / "other", 2, "--init-from", str(base / "best.pt"),
+            "--hidden", "16")
+    except SystemExit as e:
+        assert "--init-from" in str(e) and "differs" in str(e)
+    else:
+        raise AssertionError("--init-from with another network must fail")

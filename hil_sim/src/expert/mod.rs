@@ -58,6 +58,16 @@ impl Expert {
         }
     }
 
+    /// Whether the arm is moving through free space (no contact, no tolerance to meet
+    /// closely): the phases where recording may perturb the executed command (see
+    /// [`crate::episode::ActionNoise`]) without spoiling the grasp or the push.
+    pub fn in_transit(&self) -> bool {
+        match self {
+            Expert::PickPlace(e) => e.in_transit(),
+            Expert::Push(e) => e.in_transit(),
+        }
+    }
+
     /// Short name of the current phase, for logs.
     pub fn phase_name(&self) -> &'static str {
         match self {

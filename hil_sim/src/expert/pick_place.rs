@@ -65,6 +65,11 @@ impl PickPlace {
         }
     }
 
+    /// Approach and carry move through free space.
+    pub fn in_transit(&self) -> bool {
+        matches!(self.phase, Phase::Approach | Phase::Carry)
+    }
+
     pub fn act(&mut self, t: &Truth) -> Action {
         loop {
             let grasp = [t.obj[0], t.obj[1], grip_height(t.obj)];

@@ -111,6 +111,11 @@ impl Push {
         p
     }
 
+    /// Moving above the next start point and retreating from the object are in free space.
+    pub fn in_transit(&self) -> bool {
+        matches!(self.phase, Phase::Above { .. } | Phase::Retreat { .. })
+    }
+
     pub fn act(&mut self, t: &Truth) -> Action {
         loop {
             let z = grip_height(t.obj);

@@ -3,14 +3,14 @@
 //! the recorder stores it (frame 99 of 100), since the controller was trained on those.
 
 use crate::camera::Camera;
-use crate::episode::{run_expert, RECORD_STEPS};
+use crate::episode::{run_expert, ActionNoise, RECORD_STEPS};
 use crate::error::Result;
 use crate::layout::EpisodeSpec;
 use crate::sim::Sim;
 
 pub fn target_image(side: &mut Sim, cam: &mut Camera, spec: &EpisodeSpec) -> Result<Vec<u8>> {
     let mut frame = Vec::new();
-    run_expert(side, spec, RECORD_STEPS, |sim, step, _| {
+    run_expert(side, spec, RECORD_STEPS, ActionNoise::NONE, |sim, step, _| {
         if step + 1 == RECORD_STEPS {
             frame = cam.render(sim)?.to_vec();
         }
