@@ -146,7 +146,9 @@ pub struct AmxConv {
 
 impl PartialEq for AmxConv {
     fn eq(&self, other: &Self) -> bool {
-        self.geo == other.geo && self.relu == other.relu && Arc::ptr_eq(&self.weights, &other.weights)
+        self.geo == other.geo
+            && self.relu == other.relu
+            && Arc::ptr_eq(&self.weights, &other.weights)
     }
 }
 
@@ -161,8 +163,18 @@ impl Op for AmxConv {
         let g = &self.geo;
         Ok(vec![format!(
             "{}x{}x{} -> {}x{}x{}, stride {}, pad ({}, {}), {:?}, k {} in passes of {:?}{}",
-            g.cin, g.h, g.w, g.cout, g.oh, g.ow, g.stride, g.pad_top, g.pad_left, g.precision,
-            g.k(), g.pass_depths(),
+            g.cin,
+            g.h,
+            g.w,
+            g.cout,
+            g.oh,
+            g.ow,
+            g.stride,
+            g.pad_top,
+            g.pad_left,
+            g.precision,
+            g.k(),
+            g.pass_depths(),
             match (g.relu_in, self.relu) {
                 (true, true) => ", ReLU in and out",
                 (true, false) => ", ReLU in",
@@ -185,7 +197,11 @@ impl EvalOp for AmxConv {
     fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
         let input = args_1!(inputs);
         let g = &self.geo;
-        ensure!(input.shape() == [g.batch, g.cin, g.h, g.w], "AmxConv input is {:?}", input.shape());
+        ensure!(
+            input.shape() == [g.batch, g.cin, g.h, g.w],
+            "AmxConv input is {:?}",
+            input.shape()
+        );
         let x = input.try_as_plain_ram()?.as_slice::<f32>()?;
         // SAFETY: every element is written by the stores before it is read.
         let mut out = unsafe { Tensor::uninitialized::<f32>(&[g.batch, g.cout, g.oh, g.ow])? };
@@ -210,7 +226,10 @@ impl TypedOp for AmxConv {
 
     fn cost(&self, _inputs: &[&TypedFact]) -> TractResult<TVec<(Cost, TDim)>> {
         let g = &self.geo;
-        Ok(tvec!((Cost::FMA(f32::datum_type()), (g.batch * g.cout * g.n() * 9 * g.cin).to_dim())))
+        Ok(tvec!((
+            Cost::FMA(f32::datum_type()),
+            (g.batch * g.cout * g.n() * 9 * g.cin).to_dim()
+        )))
     }
 
     as_op!();
@@ -239,7 +258,9 @@ impl AmxConv {
             && matches!(ps.padding, PaddingSpec::Explicit(..) | PaddingSpec::Valid)
             && kernel.datum_type() == f32::datum_type()
             && bias.datum_type() == f32::datum_type();
-        let &[batch, cin, h, w] = input_shape else { return Ok(None) };
+        let &[batch, cin, h, w] = input_shape else {
+            return Ok(None);
+        };
         if !plain || kernel.shape() != [ps.output_channels, cin, 3, 3] {
             return Ok(None);
         }
@@ -282,7 +303,10 @@ impl AmxConv {
         blob.as_bytes_mut().fill(0);
         // SAFETY: the blob holds cout * (d1 + d2) u16, 64-aligned.
         let a = unsafe {
-            std::slice::from_raw_parts_mut(blob.as_bytes_mut().as_mut_ptr() as *mut u16, geo.cout * (d1 + d2))
+            std::slice::from_raw_parts_mut(
+                blob.as_bytes_mut().as_mut_ptr() as *mut u16,
+                geo.cout * (d1 + d2),
+            )
         };
         let (first, second) = a.split_at_mut(geo.cout * d1);
         for o in 0..geo.cout {
@@ -299,7 +323,12 @@ impl AmxConv {
                 }
             }
         }
-        Ok(Some(Self { geo, relu, weights: Arc::new(Weights(blob)), bias: Arc::new(bias) }))
+        Ok(Some(Self {
+            geo,
+            relu,
+            weights: Arc::new(Weights(blob)),
+            bias: Arc::new(bias),
+        }))
     }
 
     /// Computes the convolution of one image `x` (`[cin, h, w]`, C order) into `out`
@@ -311,7 +340,10 @@ impl AmxConv {
         let m_panels = g.cout / TILE;
         // Enough B panels to reuse each A panel pair over, few enough to stay in L2; even, so
         // the 2 x 2 kernel runs on full pairs.
-        let chunk = (CHUNK_BYTES / g.panel_bytes()).max(2).next_multiple_of(2).min(panels.next_multiple_of(2));
+        let chunk = (CHUNK_BYTES / g.panel_bytes())
+            .max(2)
+            .next_multiple_of(2)
+            .min(panels.next_multiple_of(2));
         // SAFETY: pack_panel writes every byte of a panel before the kernel reads it.
         let mut b = unsafe { Blob::new_for_size_and_align(chunk * g.panel_bytes(), 64) };
         let bptr = b.as_bytes_mut().as_mut_ptr();
@@ -319,7 +351,8 @@ impl AmxConv {
         let (d1, d2) = g.pass_depths();
         let a2ptr = aptr.wrapping_add(g.cout * d1 * 2);
         let optr = out.as_mut_ptr();
-        let simd = std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512bw");
+        let simd =
+            std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512bw");
         let mut c = tiles::Block::default();
         let mut p0 = 0;
         while p0 < panels {
@@ -336,8 +369,16 @@ impl AmxConv {
                         tiles::block(
                             (mt, nt),
                             [
-                                tiles::Pass { a: aptr.add(mp * TILE * d1 * 2), a_row: d1 * 2, steps: d1 / K_STEP },
-                                tiles::Pass { a: a2ptr.wrapping_add(mp * TILE * d2 * 2), a_row: d2 * 2, steps: d2 / K_STEP },
+                                tiles::Pass {
+                                    a: aptr.add(mp * TILE * d1 * 2),
+                                    a_row: d1 * 2,
+                                    steps: d1 / K_STEP,
+                                },
+                                tiles::Pass {
+                                    a: a2ptr.wrapping_add(mp * TILE * d2 * 2),
+                                    a_row: d2 * 2,
+                                    steps: d2 / K_STEP,
+                                },
                             ],
                             bptr.add(np * g.panel_bytes()),
                             g.panel_bytes(),
@@ -358,7 +399,15 @@ impl AmxConv {
     /// # Safety
     /// AVX-512F present; `out` is the `[cout, n]` output; `m0 + 16 mt <= cout`.
     #[target_feature(enable = "avx512f")]
-    unsafe fn store(&self, c: &tiles::Block, mt: usize, nt: usize, m0: usize, n0: usize, out: *mut f32) {
+    unsafe fn store(
+        &self,
+        c: &tiles::Block,
+        mt: usize,
+        nt: usize,
+        m0: usize,
+        n0: usize,
+        out: *mut f32,
+    ) {
         use std::arch::x86_64::*;
         let n = self.geo.n();
         let zero = _mm512_setzero_ps();
@@ -367,14 +416,21 @@ impl AmxConv {
             if col >= n {
                 continue;
             }
-            let mask: __mmask16 = if n - col >= TILE { 0xFFFF } else { (1u16 << (n - col)) - 1 };
+            let mask: __mmask16 = if n - col >= TILE {
+                0xFFFF
+            } else {
+                (1u16 << (n - col)) - 1
+            };
             for mi in 0..mt {
                 let tile = c.0[(mi * 2 + ni) * TILE * TILE..].as_ptr();
                 for r in 0..TILE {
                     let o = m0 + mi * TILE + r;
                     // SAFETY: row r of the tile; row o < cout, the masked columns lie in 0..n.
                     unsafe {
-                        let mut v = _mm512_add_ps(_mm512_loadu_ps(tile.add(r * TILE)), _mm512_set1_ps(self.bias[o]));
+                        let mut v = _mm512_add_ps(
+                            _mm512_loadu_ps(tile.add(r * TILE)),
+                            _mm512_set1_ps(self.bias[o]),
+                        );
                         if self.relu {
                             v = _mm512_max_ps(v, zero);
                         }
@@ -423,7 +479,11 @@ impl AmxConv {
             let (written, block) = (g.k() / 2 * TILE, g.kb() / 2 * TILE);
             for q in 0..count {
                 for b in 0..g.precision.b_blocks() {
-                    std::ptr::write_bytes(dst.add(q * words + b * block + written), 0, block - written);
+                    std::ptr::write_bytes(
+                        dst.add(q * words + b * block + written),
+                        0,
+                        block - written,
+                    );
                 }
             }
         }
@@ -453,7 +513,11 @@ unsafe fn pack_scalar(x: &[f32], g: &Geometry, n0: usize, dst: *mut u32) {
     let at = |c: usize, iy: isize, ix: isize| -> f32 {
         if c < g.cin && iy >= 0 && (iy as usize) < g.h && ix >= 0 && (ix as usize) < g.w {
             let v = x[c * plane + iy as usize * g.w + ix as usize];
-            if g.relu_in { v.max(0.0) } else { v }
+            if g.relu_in {
+                v.max(0.0)
+            } else {
+                v
+            }
         } else {
             0.0
         }
@@ -465,7 +529,11 @@ unsafe fn pack_scalar(x: &[f32], g: &Geometry, n0: usize, dst: *mut u32) {
             let iy = (oy * g.stride + t / 3) as isize - g.pad_top as isize;
             let ix = (ox * g.stride + t % 3) as isize - g.pad_left as isize;
             for cp in 0..ce / 2 {
-                let (a, b) = if n < g.n() { (at(2 * cp, iy, ix), at(2 * cp + 1, iy, ix)) } else { (0.0, 0.0) };
+                let (a, b) = if n < g.n() {
+                    (at(2 * cp, iy, ix), at(2 * cp + 1, iy, ix))
+                } else {
+                    (0.0, 0.0)
+                };
                 let at = (t * ce / 2 + cp) * TILE + j;
                 // SAFETY: (t * ce / 2 + cp) < k / 2 pairs, j < 16; the tails block follows.
                 unsafe {
@@ -486,7 +554,15 @@ unsafe fn pack_scalar(x: &[f32], g: &Geometry, n0: usize, dst: *mut u32) {
 /// # Safety
 /// AVX-512F/BW present; `ox0 + 16 run <= ow`; `dst` valid for `run` panels, 64-aligned.
 #[target_feature(enable = "avx512f,avx512bw")]
-unsafe fn pack_row_avx512(x: &[f32], g: &Geometry, oy: usize, ox0: usize, run: usize, words: usize, dst: *mut u32) {
+unsafe fn pack_row_avx512(
+    x: &[f32],
+    g: &Geometry,
+    oy: usize,
+    ox0: usize,
+    run: usize,
+    words: usize,
+    dst: *mut u32,
+) {
     use std::arch::x86_64::*;
     let plane = g.h * g.w;
     let ce = g.cin_even();
@@ -500,11 +576,18 @@ unsafe fn pack_row_avx512(x: &[f32], g: &Geometry, oy: usize, ox0: usize, run: u
                 let ix0 = ((ox0 + j * TILE) * g.stride + t % 3) as isize - g.pad_left as isize;
                 // Lanes of the span that fall inside the image.
                 let (lo, hi) = if row_ok {
-                    ((-ix0).clamp(0, span as isize) as u32, (g.w as isize - ix0).clamp(0, span as isize) as u32)
+                    (
+                        (-ix0).clamp(0, span as isize) as u32,
+                        (g.w as isize - ix0).clamp(0, span as isize) as u32,
+                    )
                 } else {
                     (0, 0)
                 };
-                let bits: u64 = if hi > lo { ((1u64 << hi) - 1) & !((1u64 << lo) - 1) } else { 0 };
+                let bits: u64 = if hi > lo {
+                    ((1u64 << hi) - 1) & !((1u64 << lo) - 1)
+                } else {
+                    0
+                };
                 let masks = (bits as u16, (bits >> 16) as u16);
                 let row = x.as_ptr().wrapping_offset(iy * g.w as isize + ix0);
                 // SAFETY: only the lanes in `masks` are read, and they lie inside row iy of
@@ -543,15 +626,18 @@ unsafe fn pack_gather_avx512(x: &[f32], g: &Geometry, n0: usize, dst: *mut u32) 
         }
     }
     // SAFETY: 16 i32 each.
-    let (iy0, ix0) = unsafe { (_mm512_loadu_si512(iy0.as_ptr().cast()), _mm512_loadu_si512(ix0.as_ptr().cast())) };
+    let (iy0, ix0) = unsafe {
+        (
+            _mm512_loadu_si512(iy0.as_ptr().cast()),
+            _mm512_loadu_si512(ix0.as_ptr().cast()),
+        )
+    };
     let (h, w) = (_mm512_set1_epi32(g.h as i32), _mm512_set1_epi32(g.w as i32));
     for t in 0..9 {
         let iy = _mm512_add_epi32(iy0, _mm512_set1_epi32((t / 3) as i32));
         let ix = _mm512_add_epi32(ix0, _mm512_set1_epi32((t % 3) as i32));
         // Unsigned compares: negative coordinates are huge, so one test covers both ends.
-        let inside = live
-            & _mm512_cmplt_epu32_mask(iy, h)
-            & _mm512_cmplt_epu32_mask(ix, w);
+        let inside = live & _mm512_cmplt_epu32_mask(iy, h) & _mm512_cmplt_epu32_mask(ix, w);
         let offsets = _mm512_add_epi32(_mm512_mullo_epi32(iy, w), ix);
         // SAFETY: t * ce / 2 + cp < k / 2 pairs of 16 words.
         let out = unsafe { dst.add(t * ce / 2 * TILE) };
@@ -562,7 +648,12 @@ unsafe fn pack_gather_avx512(x: &[f32], g: &Geometry, n0: usize, dst: *mut u32) 
             unsafe {
                 let gather = |c: usize| -> __m512 {
                     if c < g.cin {
-                        _mm512_mask_i32gather_ps::<4>(_mm512_setzero_ps(), inside, offsets, x.as_ptr().add(c * plane))
+                        _mm512_mask_i32gather_ps::<4>(
+                            _mm512_setzero_ps(),
+                            inside,
+                            offsets,
+                            x.as_ptr().add(c * plane),
+                        )
                     } else {
                         _mm512_setzero_ps()
                     }
@@ -581,10 +672,18 @@ unsafe fn pack_gather_avx512(x: &[f32], g: &Geometry, n0: usize, dst: *mut u32) 
 /// AVX-512F present; `out` 64-aligned and valid for 16 words (and the tails block).
 #[inline]
 #[target_feature(enable = "avx512f")]
-unsafe fn store_pairs(g: &Geometry, va: std::arch::x86_64::__m512, vb: std::arch::x86_64::__m512, out: *mut u32) {
+unsafe fn store_pairs(
+    g: &Geometry,
+    va: std::arch::x86_64::__m512,
+    vb: std::arch::x86_64::__m512,
+    out: *mut u32,
+) {
     use std::arch::x86_64::*;
     let (va, vb) = if g.relu_in {
-        (_mm512_max_ps(va, _mm512_setzero_ps()), _mm512_max_ps(vb, _mm512_setzero_ps()))
+        (
+            _mm512_max_ps(va, _mm512_setzero_ps()),
+            _mm512_max_ps(vb, _mm512_setzero_ps()),
+        )
     } else {
         (va, vb)
     };
@@ -594,8 +693,14 @@ unsafe fn store_pairs(g: &Geometry, va: std::arch::x86_64::__m512, vb: std::arch
     // SAFETY: as the caller promises.
     unsafe { _mm512_store_si512(out as *mut __m512i, word) };
     if g.precision == Precision::Bf16x3 {
-        let ra = bf16_bits(_mm512_sub_ps(va, _mm512_castsi512_ps(_mm512_and_si512(a, high))));
-        let rb = bf16_bits(_mm512_sub_ps(vb, _mm512_castsi512_ps(_mm512_and_si512(b, high))));
+        let ra = bf16_bits(_mm512_sub_ps(
+            va,
+            _mm512_castsi512_ps(_mm512_and_si512(a, high)),
+        ));
+        let rb = bf16_bits(_mm512_sub_ps(
+            vb,
+            _mm512_castsi512_ps(_mm512_and_si512(b, high)),
+        ));
         let word = _mm512_or_si512(_mm512_srli_epi32::<16>(ra), _mm512_and_si512(rb, high));
         // SAFETY: as the caller promises, in the tails block.
         unsafe { _mm512_store_si512(out.add(g.kb() / 2 * TILE) as *mut __m512i, word) };
@@ -645,21 +750,35 @@ pub fn rewrite(model: &mut TypedModel, precision: Precision) -> TractResult<(usi
     for id in model.eval_order()? {
         let patch = {
             let node = model.node(id);
-            let Some(conv) = node.op_as::<Conv>() else { continue };
+            let Some(conv) = node.op_as::<Conv>() else {
+                continue;
+            };
             let facts = model.node_input_facts(id)?;
-            let (Some(kernel), Some(bias)) = (&facts[1].konst, &facts[2].konst) else { continue };
-            let Some(shape) = facts[0].shape.as_concrete() else { continue };
+            let (Some(kernel), Some(bias)) = (&facts[1].konst, &facts[2].konst) else {
+                continue;
+            };
+            let Some(shape) = facts[0].shape.as_concrete() else {
+                continue;
+            };
             if facts[0].datum_type != f32::datum_type() {
                 continue;
             }
             let relu_out = relu_after(model, node)?;
             let relu_in = relu_before(model, node)?;
-            let (op, input): (Box<dyn TypedOp>, OutletId) = if let Some(op) =
-                AmxConv::for_conv(conv, shape, kernel, bias, relu_in.is_some(), relu_out.is_some(), precision)?
-            {
+            let (op, input): (Box<dyn TypedOp>, OutletId) = if let Some(op) = AmxConv::for_conv(
+                conv,
+                shape,
+                kernel,
+                bias,
+                relu_in.is_some(),
+                relu_out.is_some(),
+                precision,
+            )? {
                 amx += 1;
                 (Box::new(op), relu_in.unwrap_or(node.inputs[0]))
-            } else if let Some(op) = DirectConv::for_conv(conv, shape, kernel, bias, relu_out.is_some())? {
+            } else if let Some(op) =
+                DirectConv::for_conv(conv, shape, kernel, bias, relu_out.is_some())?
+            {
                 direct += 1;
                 (Box::new(op), node.inputs[0])
             } else {
@@ -706,7 +825,8 @@ fn relu_after(model: &TypedModel, node: &TypedNode) -> TractResult<Option<Outlet
 /// The input of the ReLU that feeds `node` and nothing else, if any.
 fn relu_before(model: &TypedModel, node: &TypedNode) -> TractResult<Option<OutletId>> {
     let prev = model.node(node.inputs[0].node);
-    let only_here = prev.outputs[0].successors.len() == 1 && !model.outputs.contains(&node.inputs[0]);
+    let only_here =
+        prev.outputs[0].successors.len() == 1 && !model.outputs.contains(&node.inputs[0]);
     if !only_here {
         return Ok(None);
     }
@@ -760,7 +880,13 @@ mod tiles {
     ///
     /// # Safety
     /// The CPU has AMX-BF16 and the tile state was granted; the panels hold the passes' steps.
-    pub unsafe fn block((mt, nt): (usize, usize), passes: [Pass; 2], b: *const u8, b_panel: usize, c: &mut Block) {
+    pub unsafe fn block(
+        (mt, nt): (usize, usize),
+        passes: [Pass; 2],
+        b: *const u8,
+        b_panel: usize,
+        c: &mut Block,
+    ) {
         let [p, q] = passes;
         // Everything the loops start from, read by the asm (too many for registers).
         let args: [usize; 10] = [
@@ -850,7 +976,14 @@ mod tests {
     use super::*;
 
     /// A one-conv model, optionally followed by ReLU, in plain tract f32.
-    fn conv_model(cin: usize, cout: usize, res: usize, stride: usize, pads: [usize; 4], relu: bool) -> TypedModel {
+    fn conv_model(
+        cin: usize,
+        cout: usize,
+        res: usize,
+        stride: usize,
+        pads: [usize; 4],
+        relu: bool,
+    ) -> TypedModel {
         conv_model_batch(1, cin, cout, res, stride, pads, relu)
     }
 
@@ -864,16 +997,31 @@ mod tests {
         relu: bool,
     ) -> TypedModel {
         let mut model = TypedModel::default();
-        let mut x = model.add_source("x", f32::fact([batch, cin, res, res])).unwrap();
+        let mut x = model
+            .add_source("x", f32::fact([batch, cin, res, res]))
+            .unwrap();
         if relu {
             // A ReLU in front too, as between GEECO's first and second layers.
-            let z = model.add_const("zero_in", Tensor::from_shape(&[1, 1, 1, 1], &[0f32]).unwrap()).unwrap();
-            x = model.wire_node("relu_in", tract_onnx::tract_core::ops::math::max(), &[x, z]).unwrap()[0];
+            let z = model
+                .add_const(
+                    "zero_in",
+                    Tensor::from_shape(&[1, 1, 1, 1], &[0f32]).unwrap(),
+                )
+                .unwrap();
+            x = model
+                .wire_node("relu_in", tract_onnx::tract_core::ops::math::max(), &[x, z])
+                .unwrap()[0];
         }
-        let kv: Vec<f32> = (0..cout * cin * 9).map(|i| ((i as f32 * 0.37).sin()) * 0.2).collect();
+        let kv: Vec<f32> = (0..cout * cin * 9)
+            .map(|i| ((i as f32 * 0.37).sin()) * 0.2)
+            .collect();
         let bv: Vec<f32> = (0..cout).map(|i| (i as f32 * 0.11).cos() * 0.1).collect();
-        let k = model.add_const("k", Tensor::from_shape(&[cout, cin, 3, 3], &kv).unwrap()).unwrap();
-        let b = model.add_const("b", Tensor::from_shape(&[cout], &bv).unwrap()).unwrap();
+        let k = model
+            .add_const("k", Tensor::from_shape(&[cout, cin, 3, 3], &kv).unwrap())
+            .unwrap();
+        let b = model
+            .add_const("b", Tensor::from_shape(&[cout], &bv).unwrap())
+            .unwrap();
         let pool_spec = tract_onnx::tract_core::ops::cnn::PoolSpec {
             data_format: DataFormat::NCHW,
             kernel_shape: tvec!(3, 3),
@@ -883,11 +1031,20 @@ mod tests {
             input_channels: cin,
             output_channels: cout,
         };
-        let conv = Conv { pool_spec, kernel_fmt: KernelFormat::OIHW, group: 1, q_params: None };
+        let conv = Conv {
+            pool_spec,
+            kernel_fmt: KernelFormat::OIHW,
+            group: 1,
+            q_params: None,
+        };
         let mut y = model.wire_node("conv", conv, &[x, k, b]).unwrap();
         if relu {
-            let z = model.add_const("zero", Tensor::from_shape(&[1, 1, 1, 1], &[0f32]).unwrap()).unwrap();
-            y = model.wire_node("relu", tract_onnx::tract_core::ops::math::max(), &[y[0], z]).unwrap();
+            let z = model
+                .add_const("zero", Tensor::from_shape(&[1, 1, 1, 1], &[0f32]).unwrap())
+                .unwrap();
+            y = model
+                .wire_node("relu", tract_onnx::tract_core::ops::math::max(), &[y[0], z])
+                .unwrap();
         }
         model.select_output_outlets(&y).unwrap();
         model
@@ -895,7 +1052,10 @@ mod tests {
 
     fn run(model: TypedModel, x: &Tensor) -> Tensor {
         let plan = model.into_runnable().unwrap();
-        plan.run(tvec!(x.clone().into_tvalue())).unwrap().remove(0).into_tensor()
+        plan.run(tvec!(x.clone().into_tvalue()))
+            .unwrap()
+            .remove(0)
+            .into_tensor()
     }
 
     fn bf16(v: f32) -> f32 {
@@ -919,55 +1079,80 @@ mod tests {
             (48, 64, 8, 2, [0, 0, 1, 1], true),
             (64, 32, 5, 2, [1, 1, 1, 1], false),
         ] {
-          for precision in [Precision::Bf16, Precision::Bf16x3] {
-            let model = conv_model(cin, cout, res, stride, pads, relu);
-            let xv: Vec<f32> = (0..cin * res * res).map(|i| (i as f32 * 0.013).sin()).collect();
-            let x = Tensor::from_shape(&[1, cin, res, res], &xv).unwrap();
-            let mut amx = model.clone();
-            assert_eq!(rewrite(&mut amx, precision).unwrap(), (1, 0), "cin {cin} res {res} stride {stride}");
-            assert!(amx.nodes.iter().all(|n| n.op_as::<TypedBinOp>().is_none()), "ReLUs fused");
-            let got = run(amx, &x);
-            // Reference in f64: products of the bf16 heads (and with Bf16x3 the cross terms of
-            // heads and tails), as the tiles compute them.
-            let kv: Vec<f32> = (0..cout * cin * 9).map(|i| ((i as f32 * 0.37).sin()) * 0.2).collect();
-            let product = |v: f32, w: f32| -> f64 {
-                let (vh, wh) = (bf16(v), bf16(w));
-                match precision {
-                    Precision::Bf16 => vh as f64 * wh as f64,
-                    Precision::Bf16x3 => {
-                        vh as f64 * wh as f64 + vh as f64 * bf16(w - wh) as f64 + bf16(v - vh) as f64 * wh as f64
+            for precision in [Precision::Bf16, Precision::Bf16x3] {
+                let model = conv_model(cin, cout, res, stride, pads, relu);
+                let xv: Vec<f32> = (0..cin * res * res)
+                    .map(|i| (i as f32 * 0.013).sin())
+                    .collect();
+                let x = Tensor::from_shape(&[1, cin, res, res], &xv).unwrap();
+                let mut amx = model.clone();
+                assert_eq!(
+                    rewrite(&mut amx, precision).unwrap(),
+                    (1, 0),
+                    "cin {cin} res {res} stride {stride}"
+                );
+                assert!(
+                    amx.nodes.iter().all(|n| n.op_as::<TypedBinOp>().is_none()),
+                    "ReLUs fused"
+                );
+                let got = run(amx, &x);
+                // Reference in f64: products of the bf16 heads (and with Bf16x3 the cross terms of
+                // heads and tails), as the tiles compute them.
+                let kv: Vec<f32> = (0..cout * cin * 9)
+                    .map(|i| ((i as f32 * 0.37).sin()) * 0.2)
+                    .collect();
+                let product = |v: f32, w: f32| -> f64 {
+                    let (vh, wh) = (bf16(v), bf16(w));
+                    match precision {
+                        Precision::Bf16 => vh as f64 * wh as f64,
+                        Precision::Bf16x3 => {
+                            vh as f64 * wh as f64
+                                + vh as f64 * bf16(w - wh) as f64
+                                + bf16(v - vh) as f64 * wh as f64
+                        }
                     }
-                }
-            };
-            let bv: Vec<f32> = (0..cout).map(|i| (i as f32 * 0.11).cos() * 0.1).collect();
-            let oh = got.shape()[2];
-            let ow = got.shape()[3];
-            let got = got.try_as_plain_ram().unwrap().as_slice::<f32>().unwrap().to_vec();
-            let mut worst = 0f64;
-            for o in 0..cout {
-                for y in 0..oh {
-                    for xx in 0..ow {
-                        let mut acc = bv[o] as f64;
-                        for c in 0..cin {
-                            for t in 0..9 {
-                                let iy = (y * stride + t / 3) as isize - pads[0] as isize;
-                                let ix = (xx * stride + t % 3) as isize - pads[1] as isize;
-                                if iy >= 0 && ix >= 0 && (iy as usize) < res && (ix as usize) < res {
-                                    let v = xv[c * res * res + iy as usize * res + ix as usize];
-                                    let v = if relu { v.max(0.0) } else { v };
-                                    acc += product(v, kv[(o * cin + c) * 9 + t]);
+                };
+                let bv: Vec<f32> = (0..cout).map(|i| (i as f32 * 0.11).cos() * 0.1).collect();
+                let oh = got.shape()[2];
+                let ow = got.shape()[3];
+                let got = got
+                    .try_as_plain_ram()
+                    .unwrap()
+                    .as_slice::<f32>()
+                    .unwrap()
+                    .to_vec();
+                let mut worst = 0f64;
+                for o in 0..cout {
+                    for y in 0..oh {
+                        for xx in 0..ow {
+                            let mut acc = bv[o] as f64;
+                            for c in 0..cin {
+                                for t in 0..9 {
+                                    let iy = (y * stride + t / 3) as isize - pads[0] as isize;
+                                    let ix = (xx * stride + t % 3) as isize - pads[1] as isize;
+                                    if iy >= 0
+                                        && ix >= 0
+                                        && (iy as usize) < res
+                                        && (ix as usize) < res
+                                    {
+                                        let v = xv[c * res * res + iy as usize * res + ix as usize];
+                                        let v = if relu { v.max(0.0) } else { v };
+                                        acc += product(v, kv[(o * cin + c) * 9 + t]);
+                                    }
                                 }
                             }
+                            if relu {
+                                acc = acc.max(0.0);
+                            }
+                            worst = worst.max((acc - got[(o * oh + y) * ow + xx] as f64).abs());
                         }
-                        if relu {
-                            acc = acc.max(0.0);
-                        }
-                        worst = worst.max((acc - got[(o * oh + y) * ow + xx] as f64).abs());
                     }
                 }
+                assert!(
+                    worst < 1e-4,
+                    "cin {cin} res {res} stride {stride} {precision:?}: max abs error {worst}"
+                );
             }
-            assert!(worst < 1e-4, "cin {cin} res {res} stride {stride} {precision:?}: max abs error {worst}");
-          }
         }
     }
 
@@ -985,19 +1170,39 @@ mod tests {
             assert_eq!(replaced.0 + replaced.1, 1, "cin {cin}");
             let plan = fast.into_optimized().unwrap().into_runnable().unwrap();
             let single = {
-                let mut m = conv_model(cin, 32, res, 1, [1, 1, 1, 1], true).into_decluttered().unwrap();
+                let mut m = conv_model(cin, 32, res, 1, [1, 1, 1, 1], true)
+                    .into_decluttered()
+                    .unwrap();
                 rewrite(&mut m, Precision::Bf16x3).unwrap();
                 m.into_optimized().unwrap().into_runnable().unwrap()
             };
             let n = cin * res * res;
             let xv: Vec<f32> = (0..batch * n).map(|i| (i as f32 * 0.031).sin()).collect();
-            let all = plan.run(tvec!(Tensor::from_shape(&[batch, cin, res, res], &xv).unwrap().into_tvalue())).unwrap();
-            let all = all[0].try_as_plain_ram().unwrap().as_slice::<f32>().unwrap().to_vec();
+            let all = plan
+                .run(tvec!(Tensor::from_shape(&[batch, cin, res, res], &xv)
+                    .unwrap()
+                    .into_tvalue()))
+                .unwrap();
+            let all = all[0]
+                .try_as_plain_ram()
+                .unwrap()
+                .as_slice::<f32>()
+                .unwrap()
+                .to_vec();
             for b in 0..batch {
                 let one = Tensor::from_shape(&[1, cin, res, res], &xv[b * n..(b + 1) * n]).unwrap();
                 let y = single.run(tvec!(one.into_tvalue())).unwrap();
-                let y = y[0].try_as_plain_ram().unwrap().as_slice::<f32>().unwrap().to_vec();
-                assert_eq!(&all[b * y.len()..(b + 1) * y.len()], &y[..], "cin {cin} image {b}");
+                let y = y[0]
+                    .try_as_plain_ram()
+                    .unwrap()
+                    .as_slice::<f32>()
+                    .unwrap()
+                    .to_vec();
+                assert_eq!(
+                    &all[b * y.len()..(b + 1) * y.len()],
+                    &y[..],
+                    "cin {cin} image {b}"
+                );
             }
         }
     }
@@ -1008,18 +1213,30 @@ mod tests {
         if !available() {
             return;
         }
-        for (cin, res, stride, pads, relu_in) in
-            [(32, 64, 2, [0, 0, 1, 1], true), (17, 20, 1, [1, 1, 1, 1], false), (48, 6, 2, [1, 1, 1, 1], true)]
-        {
+        for (cin, res, stride, pads, relu_in) in [
+            (32, 64, 2, [0, 0, 1, 1], true),
+            (17, 20, 1, [1, 1, 1, 1], false),
+            (48, 6, 2, [1, 1, 1, 1], true),
+        ] {
             for precision in [Precision::Bf16, Precision::Bf16x3] {
                 let model = conv_model(cin, 16, res, stride, pads, false);
                 let conv = model.nodes.iter().find_map(|n| n.op_as::<Conv>()).unwrap();
                 let kernel = Tensor::zero::<f32>(&[16, cin, 3, 3]).unwrap();
                 let bias = Tensor::zero::<f32>(&[16]).unwrap();
-                let op = AmxConv::for_conv(conv, &[1, cin, res, res], &kernel, &bias, relu_in, false, precision)
-                    .unwrap()
-                    .unwrap();
-                let xv: Vec<f32> = (0..cin * res * res).map(|i| (i as f32 * 0.71).sin()).collect();
+                let op = AmxConv::for_conv(
+                    conv,
+                    &[1, cin, res, res],
+                    &kernel,
+                    &bias,
+                    relu_in,
+                    false,
+                    precision,
+                )
+                .unwrap()
+                .unwrap();
+                let xv: Vec<f32> = (0..cin * res * res)
+                    .map(|i| (i as f32 * 0.71).sin())
+                    .collect();
                 // All panels in one call (runs along the rows), and one at a time.
                 let panels = op.geo.n().div_ceil(TILE);
                 let bytes = panels * op.geo.panel_bytes();
@@ -1033,16 +1250,36 @@ mod tests {
                 };
                 // SAFETY: as above.
                 unsafe {
-                    op.pack_panels(&xv, 0, panels, a.as_bytes_mut().as_mut_ptr() as *mut u32, true);
-                    op.pack_panels(&xv, 0, panels, b.as_bytes_mut().as_mut_ptr() as *mut u32, false);
+                    op.pack_panels(
+                        &xv,
+                        0,
+                        panels,
+                        a.as_bytes_mut().as_mut_ptr() as *mut u32,
+                        true,
+                    );
+                    op.pack_panels(
+                        &xv,
+                        0,
+                        panels,
+                        b.as_bytes_mut().as_mut_ptr() as *mut u32,
+                        false,
+                    );
                     let words = op.geo.panel_bytes() / 4;
                     for p in 0..panels {
                         let at = (c.as_bytes_mut().as_mut_ptr() as *mut u32).add(p * words);
                         op.pack_panels(&xv, p, 1, at, true);
                     }
                 }
-                assert_eq!(a.as_bytes(), b.as_bytes(), "cin {cin} res {res} {precision:?}: runs vs scalar");
-                assert_eq!(c.as_bytes(), b.as_bytes(), "cin {cin} res {res} {precision:?}: single vs scalar");
+                assert_eq!(
+                    a.as_bytes(),
+                    b.as_bytes(),
+                    "cin {cin} res {res} {precision:?}: runs vs scalar"
+                );
+                assert_eq!(
+                    c.as_bytes(),
+                    b.as_bytes(),
+                    "cin {cin} res {res} {precision:?}: single vs scalar"
+                );
             }
         }
     }
@@ -1056,18 +1293,26 @@ mod tests {
             return;
         }
         let model = conv_model(32, 48, 32, 2, [0, 0, 1, 1], true);
-        let xv: Vec<f32> = (0..32 * 32 * 32).map(|i| (i as f32 * 0.029).cos()).collect();
+        let xv: Vec<f32> = (0..32 * 32 * 32)
+            .map(|i| (i as f32 * 0.029).cos())
+            .collect();
         let x = Tensor::from_shape(&[1, 32, 32, 32], &xv).unwrap();
         let want = run(model.clone().into_optimized().unwrap(), &x);
         for (precision, bound) in [(Precision::Bf16, 2e-2), (Precision::Bf16x3, 1e-4)] {
             let mut amx = model.clone().into_decluttered().unwrap();
             rewrite(&mut amx, precision).unwrap();
             let got = run(amx.into_optimized().unwrap(), &x);
-            let (w, g) = (want.try_as_plain_ram().unwrap(), got.try_as_plain_ram().unwrap());
+            let (w, g) = (
+                want.try_as_plain_ram().unwrap(),
+                got.try_as_plain_ram().unwrap(),
+            );
             let (w, g) = (w.as_slice::<f32>().unwrap(), g.as_slice::<f32>().unwrap());
             let scale = w.iter().fold(0f32, |m, v| m.max(v.abs()));
             let err = w.iter().zip(g).fold(0f32, |m, (a, b)| m.max((a - b).abs()));
-            assert!(err <= scale * bound, "{precision:?}: max abs error {err} for outputs up to {scale}");
+            assert!(
+                err <= scale * bound,
+                "{precision:?}: max abs error {err} for outputs up to {scale}"
+            );
         }
     }
 }

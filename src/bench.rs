@@ -171,8 +171,14 @@ impl Stats {
     /// Nearest-rank percentiles (the higher sample), the same rule ort_bench.py uses.
     fn of(ns: &mut [u64]) -> Self {
         ns.sort_unstable();
-        let q = |p: f64| ns[((p * ns.len() as f64).ceil() as usize).clamp(1, ns.len()) - 1] as f64 / 1e6;
-        Self { p50: q(0.5), p99: q(0.99), max: ns[ns.len() - 1] as f64 / 1e6 }
+        let q = |p: f64| {
+            ns[((p * ns.len() as f64).ceil() as usize).clamp(1, ns.len()) - 1] as f64 / 1e6
+        };
+        Self {
+            p50: q(0.5),
+            p99: q(0.99),
+            max: ns[ns.len() - 1] as f64 / 1e6,
+        }
     }
 }
 
@@ -231,8 +237,15 @@ pub fn run(args: &BenchArgs) -> Result<Vec<BenchResult>, BenchError> {
     // SAFETY: plain syscall with flag arguments.
     let locked = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0;
 
-    let peak = Peak { measured: measure_peak_gflops(), nominal: None, mhz: cpu_mhz() };
-    let peak = Peak { nominal: peak.mhz.map(|m| 2.0 * 16.0 * 2.0 * m / 1e3), ..peak };
+    let peak = Peak {
+        measured: measure_peak_gflops(),
+        nominal: None,
+        mhz: cpu_mhz(),
+    };
+    let peak = Peak {
+        nominal: peak.mhz.map(|m| 2.0 * 16.0 * 2.0 * m / 1e3),
+        ..peak
+    };
     if !args.check.is_empty() {
         return check(args, &engines).map(|_| Vec::new());
     }
@@ -240,11 +253,19 @@ pub fn run(args: &BenchArgs) -> Result<Vec<BenchResult>, BenchError> {
     if !args.json {
         println!(
             "geeco bench: CPU {cpu}{}, {} iterations after {} warm-up, period {} ms, engines {}",
-            if fifo { format!(", SCHED_FIFO {}", args.priority) } else { String::new() },
+            if fifo {
+                format!(", SCHED_FIFO {}", args.priority)
+            } else {
+                String::new()
+            },
             args.iters,
             args.warmup,
             args.period_ms,
-            engines.iter().map(|e| e.name()).collect::<Vec<_>>().join(", "),
+            engines
+                .iter()
+                .map(|e| e.name())
+                .collect::<Vec<_>>()
+                .join(", "),
         );
         println!(
             "peak f32: measured {} GFLOP/s (AVX-512 FMA loop), nominal {} GFLOP/s \
@@ -272,13 +293,21 @@ pub fn run(args: &BenchArgs) -> Result<Vec<BenchResult>, BenchError> {
             rows.push(bench_one(args, engine, &bus, &path, macs, cpu, &peak)?);
         }
         // onnxruntime right after tract on the same file, so both see the same machine state.
-        let ort = if args.no_ort { None } else { Some(ort_bench(args, &path, cpu, fifo)?) };
+        let ort = if args.no_ort {
+            None
+        } else {
+            Some(ort_bench(args, &path, cpu, fifo)?)
+        };
         for mut r in rows {
             if let Some(o) = ort {
-                (r.ort_p50_ms, r.ort_p99_ms, r.ratio) = (Some(o.p50), Some(o.p99), Some(r.infer_p50_ms / o.p50));
+                (r.ort_p50_ms, r.ort_p99_ms, r.ratio) =
+                    (Some(o.p50), Some(o.p99), Some(r.infer_p50_ms / o.p50));
             }
             if args.json {
-                println!("{}", serde_json::to_string(&r).expect("plain data serialises"));
+                println!(
+                    "{}",
+                    serde_json::to_string(&r).expect("plain data serialises")
+                );
             } else {
                 print_row(&r, results.is_empty());
             }
@@ -321,7 +350,10 @@ fn configs(args: &BenchArgs) -> Result<Vec<(PathBuf, Option<u64>)>, BenchError> 
     if missing {
         make_models(args)?;
     }
-    Ok(out.into_iter().map(|(onnx, side)| (onnx, read_macs(&side))).collect())
+    Ok(out
+        .into_iter()
+        .map(|(onnx, side)| (onnx, read_macs(&side)))
+        .collect())
 }
 
 fn scripts_dir() -> PathBuf {
@@ -330,7 +362,11 @@ fn scripts_dir() -> PathBuf {
 
 fn make_models(args: &BenchArgs) -> Result<(), BenchError> {
     let script = scripts_dir().join("make_bench_models.py");
-    eprintln!("making benchmark models in {} ({})", args.models_dir.display(), script.display());
+    eprintln!(
+        "making benchmark models in {} ({})",
+        args.models_dir.display(),
+        script.display()
+    );
     let status = Process::new(&args.python)
         .arg(&script)
         .arg("--out")
@@ -338,25 +374,40 @@ fn make_models(args: &BenchArgs) -> Result<(), BenchError> {
         .arg("--variants")
         .arg(args.variants.join(","))
         .arg("--res")
-        .arg(args.res.iter().map(|r| r.to_string()).collect::<Vec<_>>().join(","))
+        .arg(
+            args.res
+                .iter()
+                .map(|r| r.to_string())
+                .collect::<Vec<_>>()
+                .join(","),
+        )
         .stdout(std::process::Stdio::null())
         .status()
         .map_err(|e| BenchError::MakeModels(format!("cannot run {}: {e}", args.python)))?;
     if !status.success() {
-        return Err(BenchError::MakeModels(format!("{} exited with {status}", script.display())));
+        return Err(BenchError::MakeModels(format!(
+            "{} exited with {status}",
+            script.display()
+        )));
     }
     Ok(())
 }
 
 fn read_macs(sidecar: &Path) -> Option<u64> {
     let text = std::fs::read_to_string(sidecar).ok()?;
-    serde_json::from_str::<serde_json::Value>(&text).ok()?.get("macs")?.as_u64()
+    serde_json::from_str::<serde_json::Value>(&text)
+        .ok()?
+        .get("macs")?
+        .as_u64()
 }
 
 /// The engines of `--engine`, in order.
 fn engines(list: &str) -> Result<Vec<EngineOptions>, BenchError> {
-    let engines: Vec<EngineOptions> =
-        list.split(',').map(EngineOptions::parse).collect::<Result<_, _>>().map_err(BenchError::Options)?;
+    let engines: Vec<EngineOptions> = list
+        .split(',')
+        .map(EngineOptions::parse)
+        .collect::<Result<_, _>>()
+        .map_err(BenchError::Options)?;
     for e in &engines {
         e.check_available().map_err(BenchError::Options)?;
     }
@@ -381,7 +432,10 @@ fn bench_one(
     let mut ctl = Controller::new(policy);
     let scene = Scene::new(res);
 
-    let prefix = format!("geeco-bench-{}-{variant}-{res}-{engine}", std::process::id());
+    let prefix = format!(
+        "geeco-bench-{}-{variant}-{res}-{engine}",
+        std::process::id()
+    );
     let names = ServiceNames::new(&prefix);
     let mut robot = bus.robot_ports(&names)?;
     let mut ports = bus.controller_ports(&names)?;
@@ -419,7 +473,10 @@ fn bench_one(
             .map_err(BenchError::Publish)?;
         // The controller's tick, as in daemon.rs.
         let t0 = mono_ns();
-        let sample = ports.observations.receive().ok_or(BenchError::LostCommand(seq))?;
+        let sample = ports
+            .observations
+            .receive()
+            .ok_or(BenchError::LostCommand(seq))?;
         let frame = ctl.accept(&sample, t0).map_err(BenchError::Rejected)?;
         drop(sample);
         ctl.preprocess();
@@ -521,19 +578,40 @@ struct Episode {
 }
 
 fn read_episode(path: &Path) -> Result<Episode, BenchError> {
-    let err = |reason: String| BenchError::Dataset { path: path.display().to_string(), reason };
+    let err = |reason: String| BenchError::Dataset {
+        path: path.display().to_string(),
+        reason,
+    };
     let bytes = std::fs::read(path).map_err(|e| err(e.to_string()))?;
-    let n = bytes.get(..8).map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")) as usize);
-    let n = n.filter(|n| 8 + n <= bytes.len()).ok_or_else(|| err("truncated header".into()))?;
+    let n = bytes
+        .get(..8)
+        .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")) as usize);
+    let n = n
+        .filter(|n| 8 + n <= bytes.len())
+        .ok_or_else(|| err("truncated header".into()))?;
     let header: serde_json::Value =
         serde_json::from_slice(&bytes[8..8 + n]).map_err(|e| err(format!("bad header: {e}")))?;
     let tensor = |name: &str, dtype: &str| -> Result<(Vec<usize>, &[u8]), BenchError> {
-        let t = header.get(name).ok_or_else(|| err(format!("no tensor '{name}'")))?;
+        let t = header
+            .get(name)
+            .ok_or_else(|| err(format!("no tensor '{name}'")))?;
         if t.get("dtype").and_then(|d| d.as_str()) != Some(dtype) {
             return Err(err(format!("tensor '{name}' is not {dtype}")));
         }
-        let shape: Vec<usize> = t["shape"].as_array().into_iter().flatten().filter_map(|d| d.as_u64()).map(|d| d as usize).collect();
-        let off: Vec<usize> = t["data_offsets"].as_array().into_iter().flatten().filter_map(|d| d.as_u64()).map(|d| d as usize).collect();
+        let shape: Vec<usize> = t["shape"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .filter_map(|d| d.as_u64())
+            .map(|d| d as usize)
+            .collect();
+        let off: Vec<usize> = t["data_offsets"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .filter_map(|d| d.as_u64())
+            .map(|d| d as usize)
+            .collect();
         let data = match off.as_slice() {
             [a, b] if a <= b && 8 + n + b <= bytes.len() => &bytes[8 + n + a..8 + n + b],
             _ => return Err(err(format!("tensor '{name}' has bad offsets"))),
@@ -542,18 +620,31 @@ fn read_episode(path: &Path) -> Result<Episode, BenchError> {
     };
     let (rs, rgb) = tensor("rgb", "U8")?;
     let (js, joints) = tensor("joints", "F32")?;
-    let &[steps, res, _, 3] = rs.as_slice() else { return Err(err(format!("rgb shape {rs:?}"))) };
+    let &[steps, res, _, 3] = rs.as_slice() else {
+        return Err(err(format!("rgb shape {rs:?}")));
+    };
     if js != [steps, N_JOINTS] || rgb.len() != steps * res * res * 3 {
         return Err(err(format!("joints shape {js:?} for {steps} steps")));
     }
-    let joints = joints.chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().expect("4 bytes"))).collect();
-    Ok(Episode { steps, res, rgb: rgb.to_vec(), joints })
+    let joints = joints
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes(b.try_into().expect("4 bytes")))
+        .collect();
+    Ok(Episode {
+        steps,
+        res,
+        rgb: rgb.to_vec(),
+        joints,
+    })
 }
 
 /// Episode files listed in a dataset's meta.json.
 fn episode_files(dir: &Path) -> Result<Vec<PathBuf>, BenchError> {
     let meta = dir.join("meta.json");
-    let err = |reason: String| BenchError::Dataset { path: meta.display().to_string(), reason };
+    let err = |reason: String| BenchError::Dataset {
+        path: meta.display().to_string(),
+        reason,
+    };
     let text = std::fs::read_to_string(&meta).map_err(|e| err(e.to_string()))?;
     let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| err(e.to_string()))?;
     let files: Vec<PathBuf> = v["episodes"]
@@ -570,7 +661,11 @@ fn episode_files(dir: &Path) -> Result<Vec<PathBuf>, BenchError> {
 }
 
 /// Runs one episode through `ctl` and returns each step's output.
-fn replay(ctl: &mut Controller, ep: &Episode, episode: u64) -> Result<Vec<crate::policy::PolicyOutput>, BenchError> {
+fn replay(
+    ctl: &mut Controller,
+    ep: &Episode,
+    episode: u64,
+) -> Result<Vec<crate::policy::PolicyOutput>, BenchError> {
     let frame = ep.res * ep.res * 3;
     let mut task: Box<Task> = zeroed();
     task.header = MsgHeader::new(KIND_TASK, episode, 0);
@@ -579,7 +674,8 @@ fn replay(ctl: &mut Controller, ep: &Episode, episode: u64) -> Result<Vec<crate:
     task.steps = ep.steps as u32;
     task.res = ep.res as u16;
     // The target image I_T is the last frame of the demonstration (facts §4).
-    task.target_pixels_mut().copy_from_slice(&ep.rgb[(ep.steps - 1) * frame..]);
+    task.target_pixels_mut()
+        .copy_from_slice(&ep.rgb[(ep.steps - 1) * frame..]);
     ctl.start_task(&task).map_err(BenchError::Rejected)?;
     let mut obs: Box<Observation> = zeroed();
     obs.episode = episode;
@@ -588,8 +684,10 @@ fn replay(ctl: &mut Controller, ep: &Episode, episode: u64) -> Result<Vec<crate:
     for t in 0..ep.steps {
         obs.header = MsgHeader::new(KIND_OBSERVATION, t as u64 + 1, 0);
         obs.step = t as u32;
-        obs.joints.copy_from_slice(&ep.joints[t * N_JOINTS..(t + 1) * N_JOINTS]);
-        obs.pixels_mut().copy_from_slice(&ep.rgb[t * frame..(t + 1) * frame]);
+        obs.joints
+            .copy_from_slice(&ep.joints[t * N_JOINTS..(t + 1) * N_JOINTS]);
+        obs.pixels_mut()
+            .copy_from_slice(&ep.rgb[t * frame..(t + 1) * frame]);
         ctl.accept(&obs, 0).map_err(BenchError::Rejected)?;
         ctl.preprocess();
         out.push(ctl.infer().map_err(BenchError::Infer)?);
@@ -603,9 +701,16 @@ fn check(args: &BenchArgs, engines: &[EngineOptions]) -> Result<Vec<CheckResult>
     for dir in &args.check {
         let files = episode_files(dir)?;
         let first = read_episode(&files[0])?;
-        let sub = BenchArgs { res: vec![first.res], model: None, ..args.clone() };
+        let sub = BenchArgs {
+            res: vec![first.res],
+            model: None,
+            ..args.clone()
+        };
         for ((path, _), engine) in configs(&sub)?.into_iter().flat_map(|c| {
-            engines.iter().filter(|e| **e != EngineOptions::F32).map(move |e| (c.clone(), e))
+            engines
+                .iter()
+                .filter(|e| **e != EngineOptions::F32)
+                .map(move |e| (c.clone(), e))
         }) {
             let mut reference = Controller::new(Policy::load(&path)?);
             let mut tested = Controller::new(Policy::load_with(&path, engine)?);
@@ -642,7 +747,10 @@ fn check(args: &BenchArgs, engines: &[EngineOptions]) -> Result<Vec<CheckResult>
                 pass: dee.iter().all(|d| *d <= 1e-3) && agreement >= 99.9,
             };
             if args.json {
-                println!("{}", serde_json::to_string(&r).expect("plain data serialises"));
+                println!(
+                    "{}",
+                    serde_json::to_string(&r).expect("plain data serialises")
+                );
             } else {
                 println!(
                     "check {} {} px, engine {} vs f32, {} ({} episodes, {} frames): max |d dee| = \
@@ -664,7 +772,10 @@ fn check(args: &BenchArgs, engines: &[EngineOptions]) -> Result<Vec<CheckResult>
 fn profile(ctl: &mut Controller, steps: usize) -> Result<Vec<NodeTime>, BenchError> {
     let mut all: Vec<Vec<NodeTime>> = Vec::with_capacity(steps);
     for _ in 0..steps.max(1) {
-        let (_, t) = ctl.policy_mut().step_profiled().map_err(BenchError::Infer)?;
+        let (_, t) = ctl
+            .policy_mut()
+            .step_profiled()
+            .map_err(BenchError::Infer)?;
         all.push(t);
     }
     let mut out = all[0].clone();
@@ -682,9 +793,22 @@ fn ort_bench(args: &BenchArgs, path: &Path, cpu: usize, fifo: bool) -> Result<St
     let out = Process::new(&args.python)
         .arg(&script)
         .arg(path)
-        .args(["--iters", &args.iters.to_string(), "--warmup", &args.warmup.to_string()])
-        .args(["--cpu", &cpu.to_string(), "--period-ms", &args.period_ms.to_string()])
-        .args(["--priority", &(if fifo { args.priority } else { 0 }).to_string()])
+        .args([
+            "--iters",
+            &args.iters.to_string(),
+            "--warmup",
+            &args.warmup.to_string(),
+        ])
+        .args([
+            "--cpu",
+            &cpu.to_string(),
+            "--period-ms",
+            &args.period_ms.to_string(),
+        ])
+        .args([
+            "--priority",
+            &(if fifo { args.priority } else { 0 }).to_string(),
+        ])
         .output()
         .map_err(|e| BenchError::Ort(format!("cannot run {}: {e}", args.python)))?;
     if !out.status.success() {
@@ -692,22 +816,38 @@ fn ort_bench(args: &BenchArgs, path: &Path, cpu: usize, fifo: bool) -> Result<St
             "{} exited with {}: {}",
             script.display(),
             out.status,
-            String::from_utf8_lossy(&out.stderr).lines().last().unwrap_or("")
+            String::from_utf8_lossy(&out.stderr)
+                .lines()
+                .last()
+                .unwrap_or("")
         )));
     }
     let v: serde_json::Value = serde_json::from_slice(&out.stdout)
         .map_err(|e| BenchError::Ort(format!("unreadable output of {}: {e}", script.display())))?;
     let get = |k: &str| {
-        v.get(k).and_then(|x| x.as_f64()).ok_or_else(|| BenchError::Ort(format!("no '{k}' in its output")))
+        v.get(k)
+            .and_then(|x| x.as_f64())
+            .ok_or_else(|| BenchError::Ort(format!("no '{k}' in its output")))
     };
-    Ok(Stats { p50: get("p50_ms")?, p99: get("p99_ms")?, max: get("max_ms")? })
+    Ok(Stats {
+        p50: get("p50_ms")?,
+        p99: get("p99_ms")?,
+        max: get("max_ms")?,
+    })
 }
 
 fn print_row(r: &BenchResult, header: bool) {
     if header {
         println!(
             "{:<8} {:>4} {:<10} | {:>18} | {:>18} | {:>5} | {:>13} | {:>5} | {:>13}",
-            "variant", "res", "engine", "tick p50/p99/max", "infer p50/p99/max", "pre", "ort p50/p99", "ratio",
+            "variant",
+            "res",
+            "engine",
+            "tick p50/p99/max",
+            "infer p50/p99/max",
+            "pre",
+            "ort p50/p99",
+            "ratio",
             "GFLOP/s (peak)"
         );
     }
@@ -755,7 +895,11 @@ fn print_profile(r: &BenchResult, top: usize) {
     by_op.sort_by_key(|e| std::cmp::Reverse(e.1));
     println!("  {:<28} {:>5} {:>9} {:>6}", "operator", "nodes", "ms", "%");
     for (op, ns, count) in &by_op {
-        println!("  {op:<28} {count:>5} {:>9.3} {:>5.1}%", *ns as f64 / 1e6, 100.0 * *ns as f64 / total as f64);
+        println!(
+            "  {op:<28} {count:>5} {:>9.3} {:>5.1}%",
+            *ns as f64 / 1e6,
+            100.0 * *ns as f64 / total as f64
+        );
     }
     let mut nodes: Vec<&NodeTime> = r.profile.iter().collect();
     nodes.sort_by_key(|n| std::cmp::Reverse(n.ns));
@@ -784,7 +928,11 @@ struct Stalls {
 fn stall_probe(total: Duration, period_ms: f64) -> Stalls {
     let period = Duration::from_secs_f64(if period_ms > 0.0 { period_ms } else { 40.0 } / 1e3);
     let busy = period.mul_f64(0.6);
-    let mut s = Stalls { over_1ms: 0, over_10ms: 0, max_ms: 0.0 };
+    let mut s = Stalls {
+        over_1ms: 0,
+        over_10ms: 0,
+        max_ms: 0.0,
+    };
     let start = Instant::now();
     while start.elapsed() < total {
         let t0 = Instant::now();
@@ -820,10 +968,15 @@ fn pin(cpu: Option<usize>) -> Result<usize, BenchError> {
     let size = core::mem::size_of::<libc::cpu_set_t>();
     // SAFETY: valid set pointer and size for the calling thread.
     if unsafe { libc::sched_getaffinity(0, size, &mut set) } != 0 {
-        return Err(BenchError::Pin { cpu: cpu.unwrap_or(0), reason: std::io::Error::last_os_error().to_string() });
+        return Err(BenchError::Pin {
+            cpu: cpu.unwrap_or(0),
+            reason: std::io::Error::last_os_error().to_string(),
+        });
     }
     // SAFETY: CPU_ISSET reads within the set.
-    let allowed: Vec<usize> = (0..libc::CPU_SETSIZE as usize).filter(|&c| unsafe { libc::CPU_ISSET(c, &set) }).collect();
+    let allowed: Vec<usize> = (0..libc::CPU_SETSIZE as usize)
+        .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
+        .collect();
     let cpu = cpu.unwrap_or(if allowed.contains(&1) { 1 } else { allowed[0] });
     // SAFETY: as above; CPU_SET writes within the set.
     let ok = unsafe {
@@ -832,7 +985,10 @@ fn pin(cpu: Option<usize>) -> Result<usize, BenchError> {
         libc::sched_setaffinity(0, size, &one) == 0
     };
     if !ok {
-        return Err(BenchError::Pin { cpu, reason: std::io::Error::last_os_error().to_string() });
+        return Err(BenchError::Pin {
+            cpu,
+            reason: std::io::Error::last_os_error().to_string(),
+        });
     }
     Ok(cpu)
 }
@@ -842,7 +998,9 @@ fn set_fifo(priority: i32) -> bool {
     if priority <= 0 {
         return false;
     }
-    let param = libc::sched_param { sched_priority: priority };
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
     // SAFETY: valid param for the calling thread.
     let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
     if rc != 0 {
@@ -898,7 +1056,8 @@ fn fma_loop(iters: u64) -> f32 {
     use std::arch::x86_64::*;
     let a = _mm512_set1_ps(std::hint::black_box(0.999_999));
     let b = _mm512_set1_ps(std::hint::black_box(1e-7));
-    let mut acc: [__m512; 16] = core::array::from_fn(|i| _mm512_set1_ps(std::hint::black_box(i as f32)));
+    let mut acc: [__m512; 16] =
+        core::array::from_fn(|i| _mm512_set1_ps(std::hint::black_box(i as f32)));
     for _ in 0..std::hint::black_box(iters) {
         for x in acc.iter_mut() {
             *x = _mm512_fmadd_ps(*x, a, b);

@@ -62,7 +62,11 @@ pub struct RtConfig {
 
 impl Default for RtConfig {
     fn default() -> Self {
-        Self { mlockall: true, priority: 80, cpu: 1 }
+        Self {
+            mlockall: true,
+            priority: 80,
+            cpu: 1,
+        }
     }
 }
 
@@ -86,7 +90,9 @@ pub struct IpcConfig {
 
 impl Default for IpcConfig {
     fn default() -> Self {
-        Self { prefix: "geeco".into() }
+        Self {
+            prefix: "geeco".into(),
+        }
     }
 }
 
@@ -101,7 +107,10 @@ pub struct TelemetryConfig {
 
 impl Default for TelemetryConfig {
     fn default() -> Self {
-        Self { queue: 1024, report: PathBuf::from("geeco_latency.json") }
+        Self {
+            queue: 1024,
+            report: PathBuf::from("geeco_latency.json"),
+        }
     }
 }
 
@@ -127,7 +136,11 @@ pub enum ConfigError {
     #[error("config {path}: {reason}")]
     Syntax { path: String, reason: String },
     #[error("config {path}: key '{key}': {reason}")]
-    Invalid { path: String, key: &'static str, reason: String },
+    Invalid {
+        path: String,
+        key: &'static str,
+        reason: String,
+    },
 }
 
 impl Config {
@@ -142,61 +155,111 @@ impl Config {
     /// overrides can be applied first; call [`Config::validate`] afterwards.
     pub fn read(path: &Path) -> Result<Self, ConfigError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| ConfigError::Read { path: p.clone(), reason: e.to_string() })?;
-        toml::from_str(&text).map_err(|e| ConfigError::Syntax { path: p, reason: e.to_string().trim_end().into() })
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
+            path: p.clone(),
+            reason: e.to_string(),
+        })?;
+        toml::from_str(&text).map_err(|e| ConfigError::Syntax {
+            path: p,
+            reason: e.to_string().trim_end().into(),
+        })
     }
 
     /// Checks the values that the types alone cannot.
     pub fn validate(&self, origin: &str) -> Result<(), ConfigError> {
-        let bad = |key: &'static str, reason: String| ConfigError::Invalid { path: origin.into(), key, reason };
+        let bad = |key: &'static str, reason: String| ConfigError::Invalid {
+            path: origin.into(),
+            key,
+            reason,
+        };
         let l = &self.control;
         if !(l.period_ms.is_finite() && l.period_ms > 0.0) {
-            return Err(bad("loop.period_ms", format!("must be > 0, got {}", l.period_ms)));
+            return Err(bad(
+                "loop.period_ms",
+                format!("must be > 0, got {}", l.period_ms),
+            ));
         }
         if !(l.deadline_ms.is_finite() && l.deadline_ms > 0.0) {
-            return Err(bad("loop.deadline_ms", format!("must be > 0, got {}", l.deadline_ms)));
+            return Err(bad(
+                "loop.deadline_ms",
+                format!("must be > 0, got {}", l.deadline_ms),
+            ));
         }
         if l.deadline_ms > l.period_ms {
             return Err(bad(
                 "loop.deadline_ms",
-                format!("must be <= loop.period_ms ({}), got {}", l.period_ms, l.deadline_ms),
+                format!(
+                    "must be <= loop.period_ms ({}), got {}",
+                    l.period_ms, l.deadline_ms
+                ),
             ));
         }
         if !(l.max_frame_age_ms.is_finite() && l.max_frame_age_ms > 0.0) {
-            return Err(bad("loop.max_frame_age_ms", format!("must be > 0, got {}", l.max_frame_age_ms)));
+            return Err(bad(
+                "loop.max_frame_age_ms",
+                format!("must be > 0, got {}", l.max_frame_age_ms),
+            ));
         }
         if l.poll_us == 0 || l.poll_us as f64 > l.period_ms * 1000.0 / 4.0 {
             return Err(bad(
                 "loop.poll_us",
-                format!("must be in 1..={} (a quarter period), got {}", (l.period_ms * 250.0) as u64, l.poll_us),
+                format!(
+                    "must be in 1..={} (a quarter period), got {}",
+                    (l.period_ms * 250.0) as u64,
+                    l.poll_us
+                ),
             ));
         }
         if !(l.heartbeat_ms.is_finite() && l.heartbeat_ms > 0.0) {
-            return Err(bad("loop.heartbeat_ms", format!("must be > 0, got {}", l.heartbeat_ms)));
+            return Err(bad(
+                "loop.heartbeat_ms",
+                format!("must be > 0, got {}", l.heartbeat_ms),
+            ));
         }
         if !(0..=99).contains(&self.rt.priority) {
-            return Err(bad("rt.priority", format!("must be 0 (off) or 1..=99, got {}", self.rt.priority)));
+            return Err(bad(
+                "rt.priority",
+                format!("must be 0 (off) or 1..=99, got {}", self.rt.priority),
+            ));
         }
         // SAFETY: sysconf has no preconditions.
         let cpus = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_CONF) }.max(1) as i32;
         if self.rt.cpu < -1 || self.rt.cpu >= cpus {
             return Err(bad(
                 "rt.cpu",
-                format!("must be -1 (unpinned) or 0..={} on this machine, got {}", cpus - 1, self.rt.cpu),
+                format!(
+                    "must be -1 (unpinned) or 0..={} on this machine, got {}",
+                    cpus - 1,
+                    self.rt.cpu
+                ),
             ));
         }
         if !self.model.path.is_file() {
-            return Err(bad("model.path", format!("no model file at {}", self.model.path.display())));
+            return Err(bad(
+                "model.path",
+                format!("no model file at {}", self.model.path.display()),
+            ));
         }
         if let Err(reason) = self.model.engine.check_available() {
             return Err(bad("model.engine", reason));
         }
-        if self.ipc.prefix.is_empty() || self.ipc.prefix.len() > 64 || self.ipc.prefix.contains(char::is_whitespace) {
-            return Err(bad("ipc.prefix", format!("must be 1..=64 characters without spaces, got '{}'", self.ipc.prefix)));
+        if self.ipc.prefix.is_empty()
+            || self.ipc.prefix.len() > 64
+            || self.ipc.prefix.contains(char::is_whitespace)
+        {
+            return Err(bad(
+                "ipc.prefix",
+                format!(
+                    "must be 1..=64 characters without spaces, got '{}'",
+                    self.ipc.prefix
+                ),
+            ));
         }
         if self.telemetry.queue < 16 {
-            return Err(bad("telemetry.queue", format!("must be >= 16, got {}", self.telemetry.queue)));
+            return Err(bad(
+                "telemetry.queue",
+                format!("must be >= 16, got {}", self.telemetry.queue),
+            ));
         }
         Ok(())
     }

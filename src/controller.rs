@@ -97,7 +97,10 @@ impl Controller {
         obs.validate(self.res)?;
         let expected = self.episode.ok_or(Rejection::NoTask)?;
         if obs.episode != expected {
-            return Err(Rejection::WrongEpisode { found: obs.episode, expected });
+            return Err(Rejection::WrongEpisode {
+                found: obs.episode,
+                expected,
+            });
         }
         self.frames_seq.accept(obs.header.seq)?;
         self.ring.push(obs.pixels(), &obs.joints);
@@ -148,7 +151,13 @@ impl Controller {
 }
 
 /// Fills a command answering `frame` (the header is stamped by the publisher).
-pub fn encode(cmd: &mut Command, frame: &FrameInfo, out: &PolicyOutput, flags: u32, compute_ns: u64) {
+pub fn encode(
+    cmd: &mut Command,
+    frame: &FrameInfo,
+    out: &PolicyOutput,
+    flags: u32,
+    compute_ns: u64,
+) {
     cmd.episode = frame.episode;
     cmd.answers_seq = frame.seq;
     cmd.obs_capture_ns = frame.capture_ns;

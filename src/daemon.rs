@@ -85,7 +85,12 @@ impl RejectionCounts {
     }
 
     fn to_map(&self) -> std::collections::BTreeMap<&'static str, u64> {
-        Rejection::NAMES.iter().zip(self.0).filter(|(_, n)| *n > 0).map(|(k, n)| (*k, n)).collect()
+        Rejection::NAMES
+            .iter()
+            .zip(self.0)
+            .filter(|(_, n)| *n > 0)
+            .map(|(k, n)| (*k, n))
+            .collect()
     }
 }
 
@@ -116,7 +121,13 @@ impl Daemon {
         let meta = policy.meta().clone();
         log::info!(
             "model {}: {} at {} px, K = {}, hidden {}, trained {} steps on {}",
-            meta.path, meta.variant, meta.res, meta.k, meta.hidden, meta.train_steps, meta.dataset
+            meta.path,
+            meta.variant,
+            meta.res,
+            meta.k,
+            meta.hidden,
+            meta.train_steps,
+            meta.dataset
         );
         let ctl = Controller::new(policy);
         let bus = Bus::new(node_name)?;
@@ -177,7 +188,8 @@ impl Daemon {
             }
         }
         while let Some(status) = self.ports.episode_status.receive() {
-            let ends = status.state == episode_state::FINISHED || status.state == episode_state::ABORTED;
+            let ends =
+                status.state == episode_state::FINISHED || status.state == episode_state::ABORTED;
             if ends && Some(status.episode) == self.ctl.episode() {
                 self.ctl.end_task();
                 self.state = controller_state::IDLE;
@@ -197,7 +209,10 @@ impl Daemon {
                 }
                 Err(reason) => {
                     self.rejected.add(reason);
-                    self.telemetry.push(Event::FrameRejected { seq: obs.header.seq, reason });
+                    self.telemetry.push(Event::FrameRejected {
+                        seq: obs.header.seq,
+                        reason,
+                    });
                 }
             }
         }
@@ -206,7 +221,8 @@ impl Daemon {
             None => self.watch_silence(),
         }
         let now = mono_ns();
-        if now.saturating_sub(self.last_heartbeat_ns) as f64 >= self.cfg.control.heartbeat_ms * 1e6 {
+        if now.saturating_sub(self.last_heartbeat_ns) as f64 >= self.cfg.control.heartbeat_ms * 1e6
+        {
             self.heartbeat();
         }
     }
@@ -218,14 +234,21 @@ impl Daemon {
         let age = frame.receive_ns.saturating_sub(frame.capture_ns);
         if age > self.cfg.max_frame_age_ns() {
             self.stats.stale_frames += 1;
-            self.telemetry.push(Event::StaleFrame { seq: frame.seq, age_ns: age });
+            self.telemetry.push(Event::StaleFrame {
+                seq: frame.seq,
+                age_ns: age,
+            });
             return;
         }
         if self.state == controller_state::STOPPED {
             self.publish(&frame, &stop_output(self.last_sent), STOP_FLAGS, 0);
             return;
         }
-        let mut timing = TickTiming { capture_ns: frame.capture_ns, receive_ns: frame.receive_ns, ..Default::default() };
+        let mut timing = TickTiming {
+            capture_ns: frame.capture_ns,
+            receive_ns: frame.receive_ns,
+            ..Default::default()
+        };
         let previous = self.last_sent;
         self.ctl.preprocess();
         timing.preprocessed_ns = mono_ns();
@@ -237,7 +260,10 @@ impl Daemon {
         let (out, flags) = match result {
             Err(error) => {
                 self.counters.infer_errors += 1;
-                self.telemetry.push(Event::InferFailed { seq: frame.seq, error });
+                self.telemetry.push(Event::InferFailed {
+                    seq: frame.seq,
+                    error,
+                });
                 // A failed step is an overrun of the worst kind: stop the arm for this frame.
                 (stop_output(previous), STOP_FLAGS)
             }
@@ -257,7 +283,10 @@ impl Daemon {
                     }
                     OverrunPolicy::Hold => {
                         self.counters.held_commands += 1;
-                        (previous.unwrap_or_else(|| stop_output(None)), cmd_flags::HOLD | cmd_flags::LATE)
+                        (
+                            previous.unwrap_or_else(|| stop_output(None)),
+                            cmd_flags::HOLD | cmd_flags::LATE,
+                        )
                     }
                     OverrunPolicy::SafeStop => {
                         self.counters.safe_stops += 1;
@@ -274,7 +303,8 @@ impl Daemon {
     }
 
     fn finish_tick(&mut self, timing: &TickTiming) {
-        self.stats.record(timing, self.cfg.period_ns(), self.cfg.deadline_ns());
+        self.stats
+            .record(timing, self.cfg.period_ns(), self.cfg.deadline_ns());
         if self.stats.ticks.is_multiple_of(250) {
             self.telemetry.push(Event::Progress {
                 ticks: self.stats.ticks,
@@ -285,7 +315,11 @@ impl Daemon {
     }
 
     fn publish(&mut self, frame: &FrameInfo, out: &PolicyOutput, flags: u32, compute_ns: u64) {
-        match self.ports.commands.publish_with(|c| encode(c, frame, out, flags, compute_ns)) {
+        match self
+            .ports
+            .commands
+            .publish_with(|c| encode(c, frame, out, flags, compute_ns))
+        {
             Ok(_) => self.last_sent = Some(*out),
             Err(error) => {
                 self.counters.publish_errors += 1;
@@ -296,11 +330,14 @@ impl Daemon {
 
     /// Warns once per silence when an episode runs but frames stopped coming.
     fn watch_silence(&mut self) {
-        let (Some(episode), Some(last)) = (self.ctl.episode(), self.last_frame) else { return };
+        let (Some(episode), Some(last)) = (self.ctl.episode(), self.last_frame) else {
+            return;
+        };
         let silent_ms = mono_ns().saturating_sub(last.receive_ns) / 1_000_000;
         if !self.warned_silence && silent_ms >= 1000 {
             self.warned_silence = true;
-            self.telemetry.push(Event::FramesStopped { episode, silent_ms });
+            self.telemetry
+                .push(Event::FramesStopped { episode, silent_ms });
         }
     }
 
@@ -308,7 +345,11 @@ impl Daemon {
         let now = mono_ns();
         self.last_heartbeat_ns = now;
         let (state, episode, granted) = (self.state, self.ctl.episode().unwrap_or(0), self.granted);
-        let (ticks, misses, stale) = (self.stats.ticks, self.stats.deadline_misses, self.stats.stale_frames);
+        let (ticks, misses, stale) = (
+            self.stats.ticks,
+            self.stats.deadline_misses,
+            self.stats.stale_frames,
+        );
         let (rejected, res) = (self.rejected.total(), self.ctl.res());
         let sent = self.ports.status.publish_with(|s| {
             s.episode = episode;
@@ -339,7 +380,9 @@ impl Daemon {
         self.heartbeat();
         let report = self.report();
         // Dropping the sender ends the logger thread once it has drained the queue.
-        let Daemon { telemetry, logger, .. } = self;
+        let Daemon {
+            telemetry, logger, ..
+        } = self;
         drop(telemetry);
         if let Some(h) = logger {
             let _ = h.join();
@@ -375,7 +418,10 @@ impl Daemon {
 /// Writes the report atomically (temp file + rename), so a reader never sees half a file.
 fn write_report(report: &LatencyReport) -> Result<(), DaemonError> {
     let path: &PathBuf = &report.config.telemetry.report;
-    let err = |e: std::io::Error| DaemonError::Report { path: path.display().to_string(), reason: e.to_string() };
+    let err = |e: std::io::Error| DaemonError::Report {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    };
     let text = serde_json::to_string_pretty(report).expect("the report always serialises");
     let tmp = path.with_extension("json.tmp");
     std::fs::write(&tmp, text).map_err(err)?;

@@ -45,7 +45,13 @@ impl Default for Histogram {
 
 impl Histogram {
     pub fn new() -> Self {
-        Self { counts: vec![0; BUCKETS].into_boxed_slice(), overflow: 0, total: 0, max_ns: 0, sum_ns: 0 }
+        Self {
+            counts: vec![0; BUCKETS].into_boxed_slice(),
+            overflow: 0,
+            total: 0,
+            max_ns: 0,
+            sum_ns: 0,
+        }
     }
 
     #[inline]
@@ -93,7 +99,11 @@ impl Histogram {
         let ms = |ns: u64| ns as f64 / 1e6;
         Summary {
             count: self.total,
-            mean: if self.total == 0 { 0.0 } else { self.sum_ns as f64 / self.total as f64 / 1e6 },
+            mean: if self.total == 0 {
+                0.0
+            } else {
+                self.sum_ns as f64 / self.total as f64 / 1e6
+            },
             p50: ms(self.quantile_ns(0.50)),
             p90: ms(self.quantile_ns(0.90)),
             p99: ms(self.quantile_ns(0.99)),
@@ -163,10 +173,14 @@ impl DeadlineStats {
             self.release_jitter.record(interval.abs_diff(period_ns));
         }
         self.last_receive_ns = Some(t.receive_ns);
-        self.preprocess.record(t.preprocessed_ns.saturating_sub(t.receive_ns));
-        self.inference.record(t.inferred_ns.saturating_sub(t.preprocessed_ns));
-        self.publish.record(t.published_ns.saturating_sub(t.inferred_ns));
-        self.compute.record(t.published_ns.saturating_sub(t.receive_ns));
+        self.preprocess
+            .record(t.preprocessed_ns.saturating_sub(t.receive_ns));
+        self.inference
+            .record(t.inferred_ns.saturating_sub(t.preprocessed_ns));
+        self.publish
+            .record(t.published_ns.saturating_sub(t.inferred_ns));
+        self.compute
+            .record(t.published_ns.saturating_sub(t.receive_ns));
         let latency = t.published_ns.saturating_sub(t.capture_ns);
         self.obs_to_cmd.record(latency);
         self.ticks += 1;
@@ -228,7 +242,10 @@ mod tests {
             published_ns: 21_000_000,
         };
         assert!(!d.record(&t, 40_000_000, 30_000_000));
-        let late = TickTiming { published_ns: 31_000_000, ..t };
+        let late = TickTiming {
+            published_ns: 31_000_000,
+            ..t
+        };
         assert!(d.record(&late, 40_000_000, 30_000_000));
         assert_eq!((d.ticks, d.deadline_misses), (2, 1));
         assert_eq!(d.inference.count(), 2);

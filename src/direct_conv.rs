@@ -72,10 +72,15 @@ impl EvalOp for DirectConv {
 
     fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
         let input = args_1!(inputs);
-        ensure!(input.shape() == [self.batch, self.cin, self.h, self.w], "DirectConv input is {:?}", input.shape());
+        ensure!(
+            input.shape() == [self.batch, self.cin, self.h, self.w],
+            "DirectConv input is {:?}",
+            input.shape()
+        );
         let x = input.try_as_plain_ram()?.as_slice::<f32>()?;
         // SAFETY: every element is written below.
-        let mut out = unsafe { Tensor::uninitialized::<f32>(&[self.batch, self.cout, self.oh, self.ow])? };
+        let mut out =
+            unsafe { Tensor::uninitialized::<f32>(&[self.batch, self.cout, self.oh, self.ow])? };
         {
             let mut plain = out.try_as_plain_ram_mut()?;
             let y = plain.as_slice_mut::<f32>()?;
@@ -96,7 +101,10 @@ impl TypedOp for DirectConv {
     }
 
     fn cost(&self, _inputs: &[&TypedFact]) -> TractResult<TVec<(Cost, TDim)>> {
-        Ok(tvec!((Cost::FMA(f32::datum_type()), (self.batch * self.cout * self.oh * self.ow * 9 * self.cin).to_dim())))
+        Ok(tvec!((
+            Cost::FMA(f32::datum_type()),
+            (self.batch * self.cout * self.oh * self.ow * 9 * self.cin).to_dim()
+        )))
     }
 
     as_op!();
@@ -124,7 +132,9 @@ impl DirectConv {
             && matches!(ps.padding, PaddingSpec::Explicit(..) | PaddingSpec::Valid)
             && kernel.datum_type() == f32::datum_type()
             && bias.datum_type() == f32::datum_type();
-        let &[batch, cin, h, w] = input_shape else { return Ok(None) };
+        let &[batch, cin, h, w] = input_shape else {
+            return Ok(None);
+        };
         let cout = ps.output_channels;
         if !plain || kernel.shape() != [cout, cin, 3, 3] || !cout.is_multiple_of(LANES) {
             return Ok(None);
@@ -183,8 +193,14 @@ impl DirectConv {
                             let ix0 = (ox0 + t % 3) as isize - self.pad_left as isize;
                             let lo = (-ix0).clamp(0, LANES as isize) as u32;
                             let hi = (self.w as isize - ix0).clamp(0, LANES as isize) as u32;
-                            let bits: u32 = if hi > lo { (((1u64 << hi) - 1) as u32) & !((1u32 << lo) - 1) } else { 0 };
-                            let p = x.as_ptr().wrapping_offset((c * plane) as isize + iy * self.w as isize + ix0);
+                            let bits: u32 = if hi > lo {
+                                (((1u64 << hi) - 1) as u32) & !((1u32 << lo) - 1)
+                            } else {
+                                0
+                            };
+                            let p = x
+                                .as_ptr()
+                                .wrapping_offset((c * plane) as isize + iy * self.w as isize + ix0);
                             // SAFETY: only the lanes in the mask are read; they lie in row iy of
                             // channel c.
                             let v = unsafe { _mm512_maskz_loadu_ps(bits as u16, p) };
@@ -203,7 +219,14 @@ impl DirectConv {
                             v = _mm512_max_ps(v, _mm512_setzero_ps());
                         }
                         // SAFETY: row oy of output channel ch, columns ox0 .. ox0 + valid.
-                        unsafe { _mm512_mask_storeu_ps(y.as_mut_ptr().add(ch * self.oh * self.ow + oy * self.ow + ox0), mask, v) };
+                        unsafe {
+                            _mm512_mask_storeu_ps(
+                                y.as_mut_ptr()
+                                    .add(ch * self.oh * self.ow + oy * self.ow + ox0),
+                                mask,
+                                v,
+                            )
+                        };
                     }
                 }
             }
@@ -231,16 +254,33 @@ mod tests {
             input_channels: cin,
             output_channels: cout,
         };
-        let conv = Conv { pool_spec, kernel_fmt: KernelFormat::OIHW, group: 1, q_params: None };
-        let kv: Vec<f32> = (0..cout * cin * 9).map(|i| (i as f32 * 0.37).sin() * 0.3).collect();
+        let conv = Conv {
+            pool_spec,
+            kernel_fmt: KernelFormat::OIHW,
+            group: 1,
+            q_params: None,
+        };
+        let kv: Vec<f32> = (0..cout * cin * 9)
+            .map(|i| (i as f32 * 0.37).sin() * 0.3)
+            .collect();
         let bv: Vec<f32> = (0..cout).map(|i| (i as f32 * 0.7).cos() * 0.1).collect();
         let kernel = Tensor::from_shape(&[cout, cin, 3, 3], &kv).unwrap();
         let bias = Tensor::from_shape(&[cout], &bv).unwrap();
-        let op = DirectConv::for_conv(&conv, &[1, cin, h, w], &kernel, &bias, true).unwrap().unwrap();
+        let op = DirectConv::for_conv(&conv, &[1, cin, h, w], &kernel, &bias, true)
+            .unwrap()
+            .unwrap();
         let xv: Vec<f32> = (0..cin * h * w).map(|i| (i as f32 * 0.053).cos()).collect();
         let x = Tensor::from_shape(&[1, cin, h, w], &xv).unwrap();
-        let y = op.eval(&EvalContext::out_of_plan(), tvec!(x.into_tvalue())).unwrap().remove(0);
-        let y = y.try_as_plain_ram().unwrap().as_slice::<f32>().unwrap().to_vec();
+        let y = op
+            .eval(&EvalContext::out_of_plan(), tvec!(x.into_tvalue()))
+            .unwrap()
+            .remove(0);
+        let y = y
+            .try_as_plain_ram()
+            .unwrap()
+            .as_slice::<f32>()
+            .unwrap()
+            .to_vec();
         let mut worst = 0f64;
         for o in 0..cout {
             for oy in 0..h {

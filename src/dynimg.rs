@@ -18,7 +18,10 @@ pub const NORM_EPS: f32 = 1e-6;
 ///
 /// Computed in f64 and rounded once, so they match the closed form to f32 precision.
 pub fn weights(h: usize) -> heapless::Vec<f32, MAX_H> {
-    assert!((1..=MAX_H).contains(&h), "window length {h} outside 1..={MAX_H}");
+    assert!(
+        (1..=MAX_H).contains(&h),
+        "window length {h} outside 1..={MAX_H}"
+    );
     let harmonic = |n: usize| (1..=n).map(|i| 1.0 / i as f64).sum::<f64>();
     let hf = h as f64;
     let harm_h = harmonic(h);
@@ -42,7 +45,11 @@ pub fn weighted_sum(frames: &[&[f32]], w: &[f32], out: &mut [f32]) {
     assert_eq!(last.len(), out.len(), "frame size differs from output size");
     out.fill(0.0);
     for (frame, &wt) in rest.iter().zip(w) {
-        assert_eq!(frame.len(), out.len(), "frame size differs from output size");
+        assert_eq!(
+            frame.len(),
+            out.len(),
+            "frame size differs from output size"
+        );
         for ((o, &x), &n) in out.iter_mut().zip(frame.iter()).zip(last.iter()) {
             *o += wt * (x - n);
         }
@@ -130,7 +137,11 @@ mod tests {
                     harm_tm1 += 1.0 / i as f64;
                 }
                 let a = 2.0 * (h - t + 1) as f64 - (h + 1) as f64 * (harm_h - harm_tm1);
-                assert!(close(w[t - 1], a as f32, 1e-5), "H={h} t={t}: {} vs {a}", w[t - 1]);
+                assert!(
+                    close(w[t - 1], a as f32, 1e-5),
+                    "H={h} t={t}: {} vs {a}",
+                    w[t - 1]
+                );
                 sum += a;
             }
             assert!(sum.abs() < 1e-9, "weights of H={h} sum to {sum}");
@@ -139,7 +150,9 @@ mod tests {
 
     #[test]
     fn dynamic_image_of_a_linear_ramp_is_weighted_sum() {
-        let frames: Vec<Vec<f32>> = (0..4).map(|t| vec![t as f32 * 0.1, 0.5, 1.0 - t as f32 * 0.2]).collect();
+        let frames: Vec<Vec<f32>> = (0..4)
+            .map(|t| vec![t as f32 * 0.1, 0.5, 1.0 - t as f32 * 0.2])
+            .collect();
         let refs: Vec<&[f32]> = frames.iter().map(|f| f.as_slice()).collect();
         let w = weights(4);
         let mut out = [0.0f32; 3];

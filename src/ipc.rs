@@ -84,13 +84,33 @@ struct Qos {
 
 /// Frames: one robot, the controller plus one monitor; a short queue so a slow controller sees
 /// the gap in sequence numbers instead of working through old frames.
-const OBSERVATION_QOS: Qos = Qos { publishers: 1, subscribers: 2, buffer: 2, history: 0 };
+const OBSERVATION_QOS: Qos = Qos {
+    publishers: 1,
+    subscribers: 2,
+    buffer: 2,
+    history: 0,
+};
 /// Commands: one controller, the robot plus one monitor.
-const COMMAND_QOS: Qos = Qos { publishers: 1, subscribers: 2, buffer: 4, history: 0 };
+const COMMAND_QOS: Qos = Qos {
+    publishers: 1,
+    subscribers: 2,
+    buffer: 4,
+    history: 0,
+};
 /// Tasks are rare and large.
-const TASK_QOS: Qos = Qos { publishers: 1, subscribers: 2, buffer: 1, history: 0 };
+const TASK_QOS: Qos = Qos {
+    publishers: 1,
+    subscribers: 2,
+    buffer: 1,
+    history: 0,
+};
 /// Status messages are small; a few of them queue.
-const STATUS_QOS: Qos = Qos { publishers: 1, subscribers: 4, buffer: 8, history: 1 };
+const STATUS_QOS: Qos = Qos {
+    publishers: 1,
+    subscribers: 4,
+    buffer: 8,
+    history: 1,
+};
 
 /// A publisher that stamps the header and writes the payload in place in shared memory.
 pub struct Publisher<T: Message> {
@@ -175,9 +195,14 @@ pub struct Bus {
 impl Bus {
     /// Creates the node and removes what dead processes of earlier runs left in `/dev/shm`.
     pub fn new(node_name: &str) -> Result<Self, IpcError> {
-        let name = NodeName::new(node_name)
-            .map_err(|e| IpcError::Name { name: node_name.into(), reason: format!("{e:?}") })?;
-        let node = NodeBuilder::new().name(&name).create::<ipc::Service>().map_err(IpcError::Node)?;
+        let name = NodeName::new(node_name).map_err(|e| IpcError::Name {
+            name: node_name.into(),
+            reason: format!("{e:?}"),
+        })?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .create::<ipc::Service>()
+            .map_err(IpcError::Node)?;
         let cleaned = node.try_cleanup_dead_nodes();
         if cleaned.cleanups > 0 || cleaned.failed_cleanups > 0 {
             log::info!(
@@ -218,10 +243,14 @@ impl Bus {
         &self,
         name: &str,
         qos: Qos,
-    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, IpcError>
-    {
-        let service_name = ServiceName::new(name)
-            .map_err(|e| IpcError::Name { name: name.into(), reason: format!("{e:?}") })?;
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+        IpcError,
+    > {
+        let service_name = ServiceName::new(name).map_err(|e| IpcError::Name {
+            name: name.into(),
+            reason: format!("{e:?}"),
+        })?;
         self.node
             .service_builder(&service_name)
             .publish_subscribe::<T>()
@@ -232,7 +261,10 @@ impl Bus {
             .history_size(qos.history)
             .enable_safe_overflow(true)
             .open_or_create()
-            .map_err(|e| IpcError::Service { name: name.into(), reason: format!("{e:?}") })
+            .map_err(|e| IpcError::Service {
+                name: name.into(),
+                reason: format!("{e:?}"),
+            })
     }
 
     fn publisher<T: Message>(&self, name: &str, qos: Qos) -> Result<Publisher<T>, IpcError> {
@@ -241,7 +273,10 @@ impl Bus {
             .publisher_builder()
             .max_loaned_samples(1)
             .create()
-            .map_err(|e| IpcError::Port { name: name.into(), reason: format!("{e:?}") })?;
+            .map_err(|e| IpcError::Port {
+                name: name.into(),
+                reason: format!("{e:?}"),
+            })?;
         Ok(Publisher { port, seq: 0 })
     }
 
@@ -250,7 +285,10 @@ impl Bus {
             .service::<T>(name, qos)?
             .subscriber_builder()
             .create()
-            .map_err(|e| IpcError::Port { name: name.into(), reason: format!("{e:?}") })?;
+            .map_err(|e| IpcError::Port {
+                name: name.into(),
+                reason: format!("{e:?}"),
+            })?;
         Ok(Subscriber { port })
     }
 }

@@ -68,7 +68,12 @@ fn main() -> ExitCode {
                 ExitCode::FAILURE
             }
         },
-        Cmd::Run { config, model, prefix, report } => {
+        Cmd::Run {
+            config,
+            model,
+            prefix,
+            report,
+        } => {
             let mut cfg = match Config::read(&config) {
                 Ok(c) => c,
                 Err(e) => {

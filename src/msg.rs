@@ -49,7 +49,13 @@ pub const KIND_CONTROLLER_STATUS: u16 = 5;
 
 impl MsgHeader {
     pub const fn new(kind: u16, seq: u64, publish_ns: u64) -> Self {
-        Self { magic: MAGIC, version: VERSION, kind, seq, publish_ns }
+        Self {
+            magic: MAGIC,
+            version: VERSION,
+            kind,
+            seq,
+            publish_ns,
+        }
     }
 
     /// Checks magic, version and kind; the first thing a receiver does.
@@ -58,10 +64,15 @@ impl MsgHeader {
             return Err(Rejection::BadMagic { found: self.magic });
         }
         if self.version != VERSION {
-            return Err(Rejection::BadVersion { found: self.version });
+            return Err(Rejection::BadVersion {
+                found: self.version,
+            });
         }
         if self.kind != kind {
-            return Err(Rejection::WrongKind { found: self.kind, expected: kind });
+            return Err(Rejection::WrongKind {
+                found: self.kind,
+                expected: kind,
+            });
         }
         Ok(())
     }
@@ -186,7 +197,10 @@ impl Observation {
     pub fn validate(&self, expected_res: u16) -> Result<(), Rejection> {
         self.header.check(KIND_OBSERVATION)?;
         if self.res != expected_res {
-            return Err(Rejection::BadResolution { found: self.res, expected: expected_res });
+            return Err(Rejection::BadResolution {
+                found: self.res,
+                expected: expected_res,
+            });
         }
         if self.joints.iter().any(|j| !j.is_finite()) {
             return Err(Rejection::NonFiniteJoints);
@@ -274,7 +288,9 @@ impl Command {
             return Err(Rejection::CommandOutOfRange);
         }
         if Gripper::from_i32(self.gripper).is_none() {
-            return Err(Rejection::BadGripper { found: self.gripper });
+            return Err(Rejection::BadGripper {
+                found: self.gripper,
+            });
         }
         Ok(())
     }
@@ -314,10 +330,15 @@ impl Task {
     pub fn validate(&self, expected_res: u16) -> Result<(), Rejection> {
         self.header.check(KIND_TASK)?;
         if self.res != expected_res {
-            return Err(Rejection::BadResolution { found: self.res, expected: expected_res });
+            return Err(Rejection::BadResolution {
+                found: self.res,
+                expected: expected_res,
+            });
         }
         if Scenario::from_u32(self.scenario).is_none() {
-            return Err(Rejection::UnknownScenario { found: self.scenario });
+            return Err(Rejection::UnknownScenario {
+                found: self.scenario,
+            });
         }
         Ok(())
     }
@@ -403,25 +424,50 @@ pub struct ControllerStatus {
 /// Why a received message was not used. `Copy` and allocation-free: it is produced on the tick.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Rejection {
-    BadMagic { found: u32 },
-    BadVersion { found: u16 },
-    WrongKind { found: u16, expected: u16 },
-    BadResolution { found: u16, expected: u16 },
+    BadMagic {
+        found: u32,
+    },
+    BadVersion {
+        found: u16,
+    },
+    WrongKind {
+        found: u16,
+        expected: u16,
+    },
+    BadResolution {
+        found: u16,
+        expected: u16,
+    },
     NonFiniteJoints,
     NonFiniteCommand,
     CommandOutOfRange,
-    BadGripper { found: i32 },
-    UnknownScenario { found: u32 },
+    BadGripper {
+        found: i32,
+    },
+    UnknownScenario {
+        found: u32,
+    },
     /// The same sequence number as the previous message.
-    RepeatedSeq { seq: u64 },
+    RepeatedSeq {
+        seq: u64,
+    },
     /// A sequence number lower than the previous one.
-    OutOfOrderSeq { seq: u64, last: u64 },
+    OutOfOrderSeq {
+        seq: u64,
+        last: u64,
+    },
     /// A frame of another episode than the current task's.
-    WrongEpisode { found: u64, expected: u64 },
+    WrongEpisode {
+        found: u64,
+        expected: u64,
+    },
     /// A frame arrived while no task is active.
     NoTask,
     /// A command answering another frame than the one the robot waits for.
-    WrongSeq { found: u64, expected: u64 },
+    WrongSeq {
+        found: u64,
+        expected: u64,
+    },
 }
 
 impl Rejection {
@@ -500,7 +546,10 @@ impl fmt::Display for Rejection {
                 write!(f, "message kind {found}, expected {expected}")
             }
             Rejection::BadResolution { found, expected } => {
-                write!(f, "frame resolution {found} px, the model expects {expected} px")
+                write!(
+                    f,
+                    "frame resolution {found} px, the model expects {expected} px"
+                )
             }
             Rejection::NonFiniteJoints => f.write_str("joint angles contain NaN or infinity"),
             Rejection::NonFiniteCommand => f.write_str("command contains NaN or infinity"),
@@ -514,11 +563,17 @@ impl fmt::Display for Rejection {
                 write!(f, "sequence number {seq} after {last} (out of order)")
             }
             Rejection::WrongEpisode { found, expected } => {
-                write!(f, "frame of episode {found} while running episode {expected}")
+                write!(
+                    f,
+                    "frame of episode {found} while running episode {expected}"
+                )
             }
             Rejection::NoTask => f.write_str("frame while no task is active"),
             Rejection::WrongSeq { found, expected } => {
-                write!(f, "command answers frame {found}, expected frame {expected}")
+                write!(
+                    f,
+                    "command answers frame {found}, expected frame {expected}"
+                )
             }
         }
     }
@@ -601,17 +656,26 @@ mod tests {
     fn wrong_version_magic_kind_and_resolution_are_rejected() {
         let mut obs = observation();
         obs.header.version = VERSION + 1;
-        assert_eq!(obs.validate(64), Err(Rejection::BadVersion { found: VERSION + 1 }));
+        assert_eq!(
+            obs.validate(64),
+            Err(Rejection::BadVersion { found: VERSION + 1 })
+        );
         let mut obs = observation();
         obs.header.magic = 0xdead_beef;
-        assert_eq!(obs.validate(64), Err(Rejection::BadMagic { found: 0xdead_beef }));
+        assert_eq!(
+            obs.validate(64),
+            Err(Rejection::BadMagic { found: 0xdead_beef })
+        );
         let mut obs = observation();
         obs.header.kind = KIND_TASK;
         assert!(matches!(obs.validate(64), Err(Rejection::WrongKind { .. })));
         let obs = observation();
         assert_eq!(
             obs.validate(128),
-            Err(Rejection::BadResolution { found: 64, expected: 128 })
+            Err(Rejection::BadResolution {
+                found: 64,
+                expected: 128
+            })
         );
     }
 
@@ -629,7 +693,10 @@ mod tests {
         let mut t = SeqTracker::default();
         assert_eq!(t.accept(5), Ok(()));
         assert_eq!(t.accept(5), Err(Rejection::RepeatedSeq { seq: 5 }));
-        assert_eq!(t.accept(3), Err(Rejection::OutOfOrderSeq { seq: 3, last: 5 }));
+        assert_eq!(
+            t.accept(3),
+            Err(Rejection::OutOfOrderSeq { seq: 3, last: 5 })
+        );
         assert_eq!(t.accept(8), Ok(()));
         assert_eq!(t.gaps, 2);
     }
@@ -665,8 +732,14 @@ mod tests {
         let all = [
             Rejection::BadMagic { found: 0 },
             Rejection::BadVersion { found: 0 },
-            Rejection::WrongKind { found: 0, expected: 0 },
-            Rejection::BadResolution { found: 0, expected: 0 },
+            Rejection::WrongKind {
+                found: 0,
+                expected: 0,
+            },
+            Rejection::BadResolution {
+                found: 0,
+                expected: 0,
+            },
             Rejection::NonFiniteJoints,
             Rejection::NonFiniteCommand,
             Rejection::CommandOutOfRange,
@@ -674,9 +747,15 @@ mod tests {
             Rejection::UnknownScenario { found: 0 },
             Rejection::RepeatedSeq { seq: 0 },
             Rejection::OutOfOrderSeq { seq: 0, last: 0 },
-            Rejection::WrongEpisode { found: 0, expected: 0 },
+            Rejection::WrongEpisode {
+                found: 0,
+                expected: 0,
+            },
             Rejection::NoTask,
-            Rejection::WrongSeq { found: 0, expected: 0 },
+            Rejection::WrongSeq {
+                found: 0,
+                expected: 0,
+            },
         ];
         for (i, r) in all.iter().enumerate() {
             assert_eq!(r.index(), i);

@@ -33,7 +33,12 @@ pub enum Variant {
 }
 
 impl Variant {
-    pub const ALL: [Variant; 4] = [Variant::GeecoF, Variant::GeecoD, Variant::GeecoR, Variant::E2evmc];
+    pub const ALL: [Variant; 4] = [
+        Variant::GeecoF,
+        Variant::GeecoD,
+        Variant::GeecoR,
+        Variant::E2evmc,
+    ];
 
     pub const fn name(self) -> &'static str {
         match self {
@@ -148,17 +153,41 @@ pub enum ModelError {
     #[error("model {path} has no metadata key '{key}' (expected the geeco export's metadata)")]
     MissingMetadata { path: String, key: &'static str },
     #[error("model {path}: metadata '{key}' = '{found}', expected {expected}")]
-    BadMetadata { path: String, key: &'static str, found: String, expected: &'static str },
+    BadMetadata {
+        path: String,
+        key: &'static str,
+        found: String,
+        expected: &'static str,
+    },
     #[error("model {path}: unknown variant '{found}', expected one of geeco-f, geeco-d, geeco-r, e2evmc")]
     UnknownVariant { path: String, found: String },
     #[error("model {path} ({variant}): inputs are [{found}], expected [{expected}]")]
-    Inputs { path: String, variant: &'static str, found: String, expected: String },
+    Inputs {
+        path: String,
+        variant: &'static str,
+        found: String,
+        expected: String,
+    },
     #[error("model {path}: input '{name}' has shape {found}, expected {expected}")]
-    InputShape { path: String, name: &'static str, found: String, expected: String },
+    InputShape {
+        path: String,
+        name: &'static str,
+        found: String,
+        expected: String,
+    },
     #[error("model {path}: outputs are [{found}], expected [{expected}]")]
-    Outputs { path: String, found: String, expected: String },
+    Outputs {
+        path: String,
+        found: String,
+        expected: String,
+    },
     #[error("model {path}: output '{name}' has shape {found}, expected {expected}")]
-    OutputShape { path: String, name: &'static str, found: String, expected: String },
+    OutputShape {
+        path: String,
+        name: &'static str,
+        found: String,
+        expected: String,
+    },
     #[error("model {path}: tract could not build the plan: {reason}")]
     Plan { path: String, reason: String },
 }
@@ -217,7 +246,11 @@ pub enum EngineOptions {
 }
 
 impl EngineOptions {
-    pub const ALL: [EngineOptions; 3] = [EngineOptions::F32, EngineOptions::AmxBf16, EngineOptions::AmxBf16x3];
+    pub const ALL: [EngineOptions; 3] = [
+        EngineOptions::F32,
+        EngineOptions::AmxBf16,
+        EngineOptions::AmxBf16x3,
+    ];
 
     pub const fn name(self) -> &'static str {
         match self {
@@ -233,9 +266,12 @@ impl EngineOptions {
         if s.is_empty() {
             return Ok(Self::default());
         }
-        Self::ALL.into_iter().find(|e| e.name() == s).ok_or_else(|| {
-            format!("unknown engine '{s}' (expected one of f32, amx-bf16, amx-bf16x3)")
-        })
+        Self::ALL
+            .into_iter()
+            .find(|e| e.name() == s)
+            .ok_or_else(|| {
+                format!("unknown engine '{s}' (expected one of f32, amx-bf16, amx-bf16x3)")
+            })
     }
 
     /// Whether this machine can run the engine; the reason when it cannot.
@@ -256,7 +292,10 @@ impl EngineOptions {
         if amx {
             Ok(())
         } else {
-            Err(format!("engine {} needs AMX-BF16, which this CPU (or kernel) does not offer", self.name()))
+            Err(format!(
+                "engine {} needs AMX-BF16, which this CPU (or kernel) does not offer",
+                self.name()
+            ))
         }
     }
 
@@ -268,7 +307,11 @@ impl EngineOptions {
             #[cfg(target_arch = "x86_64")]
             {
                 use crate::amx_conv::{rewrite, Precision};
-                let precision = if *self == EngineOptions::AmxBf16 { Precision::Bf16 } else { Precision::Bf16x3 };
+                let precision = if *self == EngineOptions::AmxBf16 {
+                    Precision::Bf16
+                } else {
+                    Precision::Bf16x3
+                };
                 let (amx, direct) = rewrite(&mut model, precision)?;
                 log::info!(
                     "engine {}: {amx} convolutions on AMX bf16 tiles, {direct} on the f32 direct kernel",
@@ -308,7 +351,10 @@ fn meta_get<'a>(
     props
         .get(key)
         .map(String::as_str)
-        .ok_or_else(|| ModelError::MissingMetadata { path: path.into(), key })
+        .ok_or_else(|| ModelError::MissingMetadata {
+            path: path.into(),
+            key,
+        })
 }
 
 fn parse_usize_meta(
@@ -347,18 +393,24 @@ fn declared_dims(info: &pb::ValueInfoProto) -> Vec<Option<i64>> {
 }
 
 fn dims_str(d: &[Option<i64>]) -> String {
-    let parts: Vec<String> =
-        d.iter().map(|x| x.map_or_else(|| "?".to_string(), |v| v.to_string())).collect();
+    let parts: Vec<String> = d
+        .iter()
+        .map(|x| x.map_or_else(|| "?".to_string(), |v| v.to_string()))
+        .collect();
     format!("[{}]", parts.join(", "))
 }
 
 /// Shape check that lets a symbolic batch dimension pass (it is fixed to 1 by the input fact).
 fn shape_matches(declared: &[Option<i64>], expected: &[usize]) -> bool {
     declared.len() == expected.len()
-        && declared.iter().zip(expected).enumerate().all(|(i, (d, e))| match d {
-            Some(v) => *v == *e as i64,
-            None => i == 0,
-        })
+        && declared
+            .iter()
+            .zip(expected)
+            .enumerate()
+            .all(|(i, (d, e))| match d {
+                Some(v) => *v == *e as i64,
+                None => i == 0,
+            })
 }
 
 impl Policy {
@@ -372,18 +424,30 @@ impl Policy {
     pub fn load_with(path: &Path, opts: &EngineOptions) -> Result<Self, ModelError> {
         let p = path.display().to_string();
         if !path.is_file() {
-            return Err(ModelError::File { path: p, reason: "no such file".into() });
+            return Err(ModelError::File {
+                path: p,
+                reason: "no such file".into(),
+            });
         }
         let onnx = tract_onnx::onnx();
         let proto = onnx
             .proto_model_for_path(path)
-            .map_err(|e| ModelError::Parse { path: p.clone(), reason: format!("{e:#}") })?;
-        let props: HashMap<String, String> =
-            proto.metadata_props.iter().map(|e| (e.key.clone(), e.value.clone())).collect();
+            .map_err(|e| ModelError::Parse {
+                path: p.clone(),
+                reason: format!("{e:#}"),
+            })?;
+        let props: HashMap<String, String> = proto
+            .metadata_props
+            .iter()
+            .map(|e| (e.key.clone(), e.value.clone()))
+            .collect();
 
         let variant_name = meta_get(&props, &p, "geeco.variant")?;
-        let variant = Variant::from_name(variant_name)
-            .ok_or_else(|| ModelError::UnknownVariant { path: p.clone(), found: variant_name.into() })?;
+        let variant =
+            Variant::from_name(variant_name).ok_or_else(|| ModelError::UnknownVariant {
+                path: p.clone(),
+                found: variant_name.into(),
+            })?;
         let res = parse_usize_meta(&props, &p, "geeco.res")?;
         let k = parse_usize_meta(&props, &p, "geeco.k")?;
         if k != crate::K {
@@ -403,15 +467,18 @@ impl Policy {
             });
         }
 
-        let graph = proto
-            .graph
-            .as_ref()
-            .ok_or_else(|| ModelError::Parse { path: p.clone(), reason: "no graph".into() })?;
+        let graph = proto.graph.as_ref().ok_or_else(|| ModelError::Parse {
+            path: p.clone(),
+            reason: "no graph".into(),
+        })?;
         // Initializers may be listed as graph inputs by old exporters; they are not real inputs.
         let init_names: std::collections::HashSet<&str> =
             graph.initializer.iter().map(|t| t.name.as_str()).collect();
-        let declared: Vec<&pb::ValueInfoProto> =
-            graph.input.iter().filter(|i| !init_names.contains(i.name.as_str())).collect();
+        let declared: Vec<&pb::ValueInfoProto> = graph
+            .input
+            .iter()
+            .filter(|i| !init_names.contains(i.name.as_str()))
+            .collect();
         let found_names: Vec<&str> = declared.iter().map(|i| i.name.as_str()).collect();
         let expected_names: Vec<&str> = variant.inputs().iter().map(|i| i.name()).collect();
         if found_names != expected_names {
@@ -462,13 +529,20 @@ impl Policy {
             }
         }
 
-        let plan_err = |e: TractError| ModelError::Plan { path: p.clone(), reason: format!("{e:#}") };
+        let plan_err = |e: TractError| ModelError::Plan {
+            path: p.clone(),
+            reason: format!("{e:#}"),
+        };
         let mut model = onnx.model_for_proto_model(&proto).map_err(plan_err)?;
         for (i, input) in variant.inputs().iter().enumerate() {
             let shape = input.shape(res, k, hidden);
-            model.set_input_fact(i, f32::fact(&shape).into()).map_err(plan_err)?;
+            model
+                .set_input_fact(i, f32::fact(&shape).into())
+                .map_err(plan_err)?;
         }
-        let typed = opts.optimize(model.into_typed().map_err(plan_err)?).map_err(plan_err)?;
+        let typed = opts
+            .optimize(model.into_typed().map_err(plan_err)?)
+            .map_err(plan_err)?;
         for (slot, name) in OUTPUTS.iter().enumerate() {
             let fact = typed.output_fact(out_pos[slot]).map_err(plan_err)?;
             let want: usize = if slot >= OUT_H { hidden } else { 3 };
@@ -507,7 +581,14 @@ impl Policy {
             aux_frame: text("geeco.aux_frame"),
             path: p,
         };
-        Ok(Self { meta, variant, state, inputs, zero_state, out_pos })
+        Ok(Self {
+            meta,
+            variant,
+            state,
+            inputs,
+            zero_state,
+            out_pos,
+        })
     }
 
     pub fn meta(&self) -> &ModelMeta {
@@ -538,7 +619,8 @@ impl Policy {
             if values.len() != self.meta.hidden {
                 return Err(InferError::Engine);
             }
-            let t = Tensor::from_shape(&[1, self.meta.hidden], values).map_err(|_| InferError::Engine)?;
+            let t = Tensor::from_shape(&[1, self.meta.hidden], values)
+                .map_err(|_| InferError::Engine)?;
             self.inputs[slot].1 = Arc::new(t);
         }
         Ok(())
@@ -547,7 +629,10 @@ impl Policy {
     /// The buffer of a data input, to be filled before [`Policy::step`]; `None` if this variant
     /// has no such input. Exclusive after the previous step returned, so this does not copy.
     pub fn input_mut(&mut self, which: Input) -> Option<&mut [f32]> {
-        debug_assert!(!matches!(which, Input::H | Input::C), "the LSTM state is managed here");
+        debug_assert!(
+            !matches!(which, Input::H | Input::C),
+            "the LSTM state is managed here"
+        );
         let (_, t) = self.inputs.iter_mut().find(|(i, _)| *i == which)?;
         let t = Arc::make_mut(t);
         t.to_plain_array_view_mut::<f32>().ok()?.into_slice()
@@ -571,17 +656,19 @@ impl Policy {
     pub fn step_profiled(&mut self) -> Result<(PolicyOutput, Vec<NodeTime>), InferError> {
         let values = self.input_values();
         let mut times = Vec::new();
-        let outputs = self.state.run_plan_with_eval(values, |ctx, op_state, node, inputs| {
-            let t0 = std::time::Instant::now();
-            let r = tract_onnx::tract_core::plan::eval(ctx, op_state, node, inputs);
-            times.push(NodeTime {
-                name: node.name.clone(),
-                op: node.op().name().to_string(),
-                info: node.op().info().map(|i| i.join("; ")).unwrap_or_default(),
-                ns: t0.elapsed().as_nanos() as u64,
+        let outputs = self
+            .state
+            .run_plan_with_eval(values, |ctx, op_state, node, inputs| {
+                let t0 = std::time::Instant::now();
+                let r = tract_onnx::tract_core::plan::eval(ctx, op_state, node, inputs);
+                times.push(NodeTime {
+                    name: node.name.clone(),
+                    op: node.op().name().to_string(),
+                    info: node.op().info().map(|i| i.join("; ")).unwrap_or_default(),
+                    ns: t0.elapsed().as_nanos() as u64,
+                });
+                r
             });
-            r
-        });
         let outputs = match outputs {
             Ok(o) => o,
             Err(e) => {
@@ -593,13 +680,18 @@ impl Policy {
     }
 
     fn input_values(&self) -> TVec<TValue> {
-        self.inputs.iter().map(|(_, t)| t.clone().into_tvalue()).collect()
+        self.inputs
+            .iter()
+            .map(|(_, t)| t.clone().into_tvalue())
+            .collect()
     }
 
     /// Decodes the outputs of one call and carries the LSTM state into the next call's inputs.
     fn finish(&mut self, outputs: TVec<TValue>) -> Result<PolicyOutput, InferError> {
         let vec3 = |slot: usize| -> Result<[f32; 3], InferError> {
-            let view = outputs[self.out_pos[slot]].to_plain_array_view::<f32>().map_err(|_| InferError::Engine)?;
+            let view = outputs[self.out_pos[slot]]
+                .to_plain_array_view::<f32>()
+                .map_err(|_| InferError::Engine)?;
             let mut it = view.iter().copied();
             let mut next = || it.next().ok_or(InferError::Engine);
             let v = [next()?, next()?, next()?];
@@ -614,7 +706,9 @@ impl Policy {
         let aux_ee = vec3(OUT_AUX_EE)?;
         let aux_obj = vec3(OUT_AUX_OBJ)?;
         for slot in [OUT_H, OUT_C] {
-            let view = outputs[self.out_pos[slot]].to_plain_array_view::<f32>().map_err(|_| InferError::Engine)?;
+            let view = outputs[self.out_pos[slot]]
+                .to_plain_array_view::<f32>()
+                .map_err(|_| InferError::Engine)?;
             if !view.iter().all(|x| x.is_finite()) {
                 return Err(InferError::NonFiniteOutput);
             }
@@ -685,13 +779,20 @@ mod tests {
             assert_eq!(toml.trim(), format!("engine = \"{}\"", e.name()));
         }
         assert_eq!(EngineOptions::parse(""), Ok(EngineOptions::F32));
-        assert!(EngineOptions::parse("f16").unwrap_err().contains("amx-bf16x3"));
+        assert!(EngineOptions::parse("f16")
+            .unwrap_err()
+            .contains("amx-bf16x3"));
     }
 
     #[test]
     fn missing_file_is_reported_with_its_path() {
-        let err = Policy::load(Path::new("/nonexistent/model.onnx")).err().expect("must fail");
+        let err = Policy::load(Path::new("/nonexistent/model.onnx"))
+            .err()
+            .expect("must fail");
         let msg = err.to_string();
-        assert!(msg.contains("/nonexistent/model.onnx") && msg.contains("no such file"), "{msg}");
+        assert!(
+            msg.contains("/nonexistent/model.onnx") && msg.contains("no such file"),
+            "{msg}"
+        );
     }
 }

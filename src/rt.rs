@@ -50,7 +50,10 @@ pub fn retain_freed_memory() -> bool {
     #[cfg(target_env = "gnu")]
     {
         // SAFETY: mallopt only changes allocator parameters; -1 disables trimming.
-        unsafe { libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20) == 1 && libc::mallopt(libc::M_TRIM_THRESHOLD, -1) == 1 }
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20) == 1
+                && libc::mallopt(libc::M_TRIM_THRESHOLD, -1) == 1
+        }
     }
     #[cfg(not(target_env = "gnu"))]
     false
@@ -62,13 +65,20 @@ pub fn apply(cfg: &RtConfig) -> Granted {
     if !retain_freed_memory() {
         log::warn!("cannot make the allocator keep freed memory; large tensors may page-fault on every tick");
     }
-    let mut g = Granted { mlockall: false, priority: 0, cpu: -1 };
+    let mut g = Granted {
+        mlockall: false,
+        priority: 0,
+        cpu: -1,
+    };
     if cfg.mlockall {
         // SAFETY: plain syscall with flag arguments.
         if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
             g.mlockall = true;
         } else {
-            log::warn!("mlockall refused ({}); pages may fault on the tick", last_os_error());
+            log::warn!(
+                "mlockall refused ({}); pages may fault on the tick",
+                last_os_error()
+            );
         }
     }
     if cfg.cpu >= 0 {
@@ -81,13 +91,20 @@ pub fn apply(cfg: &RtConfig) -> Granted {
         if ok {
             g.cpu = cfg.cpu;
         } else {
-            log::warn!("cannot pin the control thread to CPU {} ({})", cfg.cpu, last_os_error());
+            log::warn!(
+                "cannot pin the control thread to CPU {} ({})",
+                cfg.cpu,
+                last_os_error()
+            );
         }
     }
     if cfg.priority > 0 {
-        let param = libc::sched_param { sched_priority: cfg.priority };
+        let param = libc::sched_param {
+            sched_priority: cfg.priority,
+        };
         // SAFETY: valid param for the calling thread.
-        let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
+        let rc =
+            unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
         if rc == 0 {
             g.priority = cfg.priority;
         } else {
@@ -102,7 +119,11 @@ pub fn apply(cfg: &RtConfig) -> Granted {
         "real-time resources: mlockall {}, SCHED_FIFO priority {}, CPU {}",
         if g.mlockall { "yes" } else { "no" },
         g.priority,
-        if g.cpu >= 0 { g.cpu.to_string() } else { "unpinned".into() }
+        if g.cpu >= 0 {
+            g.cpu.to_string()
+        } else {
+            "unpinned".into()
+        }
     );
     g
 }
@@ -120,14 +141,29 @@ mod tests {
 
     #[test]
     fn nothing_requested_nothing_granted() {
-        let g = apply(&RtConfig { mlockall: false, priority: 0, cpu: -1 });
-        assert_eq!(g, Granted { mlockall: false, priority: 0, cpu: -1 });
+        let g = apply(&RtConfig {
+            mlockall: false,
+            priority: 0,
+            cpu: -1,
+        });
+        assert_eq!(
+            g,
+            Granted {
+                mlockall: false,
+                priority: 0,
+                cpu: -1
+            }
+        );
         assert_eq!(g.bits(), 0);
     }
 
     #[test]
     fn an_impossible_cpu_falls_back_to_unpinned() {
-        let g = apply(&RtConfig { mlockall: false, priority: 0, cpu: 1000 });
+        let g = apply(&RtConfig {
+            mlockall: false,
+            priority: 0,
+            cpu: 1000,
+        });
         assert_eq!(g.cpu, -1);
     }
 }

@@ -16,18 +16,46 @@ use crate::policy::InferError;
 /// Something worth telling an operator, produced on the tick.
 #[derive(Debug, Clone, Copy)]
 pub enum Event {
-    TaskStarted { episode: u64, scenario: u32, seed: u64 },
-    TaskRejected { reason: Rejection },
-    FrameRejected { seq: u64, reason: Rejection },
+    TaskStarted {
+        episode: u64,
+        scenario: u32,
+        seed: u64,
+    },
+    TaskRejected {
+        reason: Rejection,
+    },
+    FrameRejected {
+        seq: u64,
+        reason: Rejection,
+    },
     /// A frame older than `loop.max_frame_age_ms` when it arrived.
-    StaleFrame { seq: u64, age_ns: u64 },
-    DeadlineMiss { seq: u64, latency_ns: u64, policy: OverrunPolicy },
-    InferFailed { seq: u64, error: InferError },
-    PublishFailed { error: PublishError },
+    StaleFrame {
+        seq: u64,
+        age_ns: u64,
+    },
+    DeadlineMiss {
+        seq: u64,
+        latency_ns: u64,
+        policy: OverrunPolicy,
+    },
+    InferFailed {
+        seq: u64,
+        error: InferError,
+    },
+    PublishFailed {
+        error: PublishError,
+    },
     /// No frame for a while during an episode: the robot may have died.
-    FramesStopped { episode: u64, silent_ms: u64 },
+    FramesStopped {
+        episode: u64,
+        silent_ms: u64,
+    },
     /// Periodic progress (every 250 ticks).
-    Progress { ticks: u64, deadline_misses: u64, last_latency_ns: u64 },
+    Progress {
+        ticks: u64,
+        deadline_misses: u64,
+        last_latency_ns: u64,
+    },
 }
 
 /// The control thread's end of the queue.
@@ -106,7 +134,10 @@ mod tests {
     fn a_full_queue_drops_and_counts_instead_of_blocking() {
         let (mut t, rx) = queue(2);
         for _ in 0..5 {
-            t.push(Event::FrameRejected { seq: 1, reason: Rejection::NoTask });
+            t.push(Event::FrameRejected {
+                seq: 1,
+                reason: Rejection::NoTask,
+            });
         }
         assert_eq!(t.dropped(), 3);
         assert_eq!(rx.try_iter().count(), 2);

@@ -7,12 +7,21 @@ use std::process::Command;
 use geeco::config::{Config, OverrunPolicy};
 
 const BAD: &[(&str, &[&str])] = &[
-    ("bad_deadline_over_period.toml", &["loop.deadline_ms", "must be <= loop.period_ms"]),
+    (
+        "bad_deadline_over_period.toml",
+        &["loop.deadline_ms", "must be <= loop.period_ms"],
+    ),
     ("bad_period_zero.toml", &["loop.period_ms", "must be > 0"]),
     ("bad_priority.toml", &["rt.priority", "1..=99", "120"]),
-    ("bad_missing_model.toml", &["model.path", "no model file", "no_such_model.onnx"]),
+    (
+        "bad_missing_model.toml",
+        &["model.path", "no model file", "no_such_model.onnx"],
+    ),
     ("bad_unknown_key.toml", &["unknown field", "period_msec"]),
-    ("bad_overrun.toml", &["unknown variant", "panic", "safe-stop"]),
+    (
+        "bad_overrun.toml",
+        &["unknown variant", "panic", "safe-stop"],
+    ),
     ("bad_no_model.toml", &["missing field", "model"]),
     ("bad_cpu.toml", &["rt.cpu", "512"]),
     ("bad_syntax.toml", &["bad_syntax.toml"]),
@@ -31,9 +40,15 @@ fn minimal_file_gets_defaults() {
 fn each_bad_file_fails_with_its_reason() {
     for (file, needles) in BAD {
         let path = Path::new("tests/data/config").join(file);
-        let err = Config::load(&path).err().unwrap_or_else(|| panic!("{file} must be rejected")).to_string();
+        let err = Config::load(&path)
+            .err()
+            .unwrap_or_else(|| panic!("{file} must be rejected"))
+            .to_string();
         for n in *needles {
-            assert!(err.contains(n), "{file}: error '{err}' does not mention '{n}'");
+            assert!(
+                err.contains(n),
+                "{file}: error '{err}' does not mention '{n}'"
+            );
         }
     }
 }
@@ -52,12 +67,25 @@ fn shipped_configs_parse_and_validate_except_for_a_missing_model() {
 #[test]
 fn check_config_cli_prints_effective_config_or_exits_2() {
     let bin = env!("CARGO_BIN_EXE_geeco");
-    let ok = Command::new(bin).args(["check-config", "tests/data/config/good.toml"]).output().unwrap();
-    assert!(ok.status.success(), "{}", String::from_utf8_lossy(&ok.stderr));
+    let ok = Command::new(bin)
+        .args(["check-config", "tests/data/config/good.toml"])
+        .output()
+        .unwrap();
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
     let text = String::from_utf8_lossy(&ok.stdout);
-    assert!(text.contains("deadline_ms = 30.0") && text.contains("overrun = \"hold\""), "{text}");
+    assert!(
+        text.contains("deadline_ms = 30.0") && text.contains("overrun = \"hold\""),
+        "{text}"
+    );
 
-    let bad = Command::new(bin).args(["check-config", "tests/data/config/bad_priority.toml"]).output().unwrap();
+    let bad = Command::new(bin)
+        .args(["check-config", "tests/data/config/bad_priority.toml"])
+        .output()
+        .unwrap();
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("rt.priority"));
 }

@@ -12,8 +12,8 @@ use std::time::{Duration, Instant};
 use geeco::clock::mono_ns;
 use geeco::ipc::{Bus, RobotPorts, ServiceNames};
 use geeco::msg::{
-    cmd_flags, controller_state, Command, MsgHeader, Observation, Scenario, KIND_OBSERVATION, MAGIC,
-    VERSION,
+    cmd_flags, controller_state, Command, MsgHeader, Observation, Scenario, KIND_OBSERVATION,
+    MAGIC, VERSION,
 };
 
 const RES: u16 = 16;
@@ -45,7 +45,8 @@ fn workdir(name: &str) -> PathBuf {
 }
 
 /// Generous deadlines: the loop never overruns.
-const LOCKSTEP_LOOP: &str = "period_ms = 1000.0\ndeadline_ms = 1000.0\nmax_frame_age_ms = 1000.0\npoll_us = 100\n";
+const LOCKSTEP_LOOP: &str =
+    "period_ms = 1000.0\ndeadline_ms = 1000.0\nmax_frame_age_ms = 1000.0\npoll_us = 100\n";
 
 fn start_daemon(dir: &Path, prefix: &str, loop_cfg: &str) -> Daemon {
     let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tiny_geeco-f.onnx");
@@ -89,7 +90,12 @@ fn wait_state(ports: &RobotPorts, state: u32, daemon: &Daemon) {
         let s = ports.controller_status.receive()?;
         (s.state == state).then_some(())
     })
-    .unwrap_or_else(|| panic!("daemon never reached state {state}; log:\n{}", daemon.log_text()));
+    .unwrap_or_else(|| {
+        panic!(
+            "daemon never reached state {state}; log:\n{}",
+            daemon.log_text()
+        )
+    });
 }
 
 fn fill_frame(o: &mut Observation, step: u32) {
@@ -134,13 +140,20 @@ fn daemon_answers_good_frames_and_rejects_bad_ones_across_processes() {
 
     let mut step = 0u32;
     let mut good = |ports: &mut RobotPorts| {
-        let seq = ports.observations.publish_with(|o| fill_frame(o, step)).unwrap();
+        let seq = ports
+            .observations
+            .publish_with(|o| fill_frame(o, step))
+            .unwrap();
         step += 1;
         let cmd = next_command(ports, Duration::from_secs(20))
             .unwrap_or_else(|| panic!("no command for frame {seq}; log:\n{}", daemon.log_text()));
         assert_eq!(cmd.answers_seq, seq);
         assert_eq!(cmd.episode, EPISODE);
-        assert_eq!(cmd.validate(), Ok(()), "the daemon sent an invalid command {cmd:?}");
+        assert_eq!(
+            cmd.validate(),
+            Ok(()),
+            "the daemon sent an invalid command {cmd:?}"
+        );
         assert_eq!(cmd.flags, 0);
         seq
     };
@@ -153,11 +166,17 @@ fn daemon_answers_good_frames_and_rejects_bad_ones_across_processes() {
     let bad: [(&str, Forge); 7] = [
         ("bad_magic", |o, seq| {
             fill_frame(o, 99);
-            o.header = MsgHeader { magic: 0x1234_5678, ..MsgHeader::new(KIND_OBSERVATION, seq + 1, 0) };
+            o.header = MsgHeader {
+                magic: 0x1234_5678,
+                ..MsgHeader::new(KIND_OBSERVATION, seq + 1, 0)
+            };
         }),
         ("bad_version", |o, seq| {
             fill_frame(o, 99);
-            o.header = MsgHeader { version: VERSION + 1, ..MsgHeader::new(KIND_OBSERVATION, seq + 1, 0) };
+            o.header = MsgHeader {
+                version: VERSION + 1,
+                ..MsgHeader::new(KIND_OBSERVATION, seq + 1, 0)
+            };
         }),
         ("bad_resolution", |o, seq| {
             fill_frame(o, 99);
@@ -185,7 +204,10 @@ fn daemon_answers_good_frames_and_rejects_bad_ones_across_processes() {
     ];
     for (name, forge) in bad {
         let last = ports.observations.last_seq();
-        ports.observations.publish_forged(|o| forge(o, last)).unwrap();
+        ports
+            .observations
+            .publish_forged(|o| forge(o, last))
+            .unwrap();
         if let Some(cmd) = next_command(&ports, Duration::from_millis(300)) {
             panic!("{name}: the daemon answered a bad frame with {cmd:?}");
         }
@@ -212,7 +234,10 @@ fn daemon_answers_good_frames_and_rejects_bad_ones_across_processes() {
     }
     assert!(report["latency_ms"]["p50"].as_f64().unwrap() > 0.0);
     let log = daemon.log_text();
-    assert!(log.contains("repeated sequence number") && log.contains("NaN"), "reasons not logged:\n{log}");
+    assert!(
+        log.contains("repeated sequence number") && log.contains("NaN"),
+        "reasons not logged:\n{log}"
+    );
     drop(daemon);
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -233,7 +258,10 @@ fn overrun_run(name: &str, policy: &str, frames: u32, wait: Duration) -> (Vec<Co
     wait_state(&ports, controller_state::RUNNING, &daemon);
     let mut cmds = Vec::new();
     for step in 0..frames {
-        ports.observations.publish_with(|o| fill_frame(o, step)).unwrap();
+        ports
+            .observations
+            .publish_with(|o| fill_frame(o, step))
+            .unwrap();
         if let Some(c) = next_command(&ports, wait) {
             cmds.push(c);
         }
@@ -252,7 +280,11 @@ fn overrun_hold_repeats_the_last_sent_command_flagged() {
     let (cmds, _) = overrun_run("hold", "hold", 4, Duration::from_secs(20));
     assert_eq!(cmds.len(), 4, "hold must answer every frame");
     for c in &cmds {
-        assert_eq!(c.flags & (cmd_flags::HOLD | cmd_flags::LATE), cmd_flags::HOLD | cmd_flags::LATE, "{c:?}");
+        assert_eq!(
+            c.flags & (cmd_flags::HOLD | cmd_flags::LATE),
+            cmd_flags::HOLD | cmd_flags::LATE,
+            "{c:?}"
+        );
         // Nothing was ever sent on time, so what is held is the stop command.
         assert_eq!(c.dee, [0.0; 3]);
     }
@@ -268,9 +300,16 @@ fn overrun_skip_publishes_nothing() {
 fn overrun_safe_stop_latches_until_the_next_task() {
     let (cmds, states) = overrun_run("safestop", "safe-stop", 3, Duration::from_secs(20));
     assert_eq!(cmds.len(), 3);
-    assert!(cmds.iter().all(|c| c.flags & cmd_flags::SAFE_STOP != 0 && c.dee == [0.0; 3]), "{cmds:?}");
+    assert!(
+        cmds.iter()
+            .all(|c| c.flags & cmd_flags::SAFE_STOP != 0 && c.dee == [0.0; 3]),
+        "{cmds:?}"
+    );
     assert_ne!(cmds[0].flags & cmd_flags::LATE, 0);
     // Later frames are answered by the latched stop without running the policy.
     assert_eq!(cmds[2].flags & cmd_flags::LATE, 0);
-    assert!(states.contains(&controller_state::STOPPED), "no STOPPED heartbeat: {states:?}");
+    assert!(
+        states.contains(&controller_state::STOPPED),
+        "no STOPPED heartbeat: {states:?}"
+    );
 }

@@ -15,7 +15,10 @@ fn tiny() -> ModelProto {
 
 fn set_meta(m: &mut ModelProto, key: &str, value: &str) {
     m.metadata_props.retain(|e| e.key != key);
-    m.metadata_props.push(StringStringEntryProto { key: key.into(), value: value.into() });
+    m.metadata_props.push(StringStringEntryProto {
+        key: key.into(),
+        value: value.into(),
+    });
 }
 
 fn load_broken(name: &str, m: &ModelProto) -> String {
@@ -23,7 +26,9 @@ fn load_broken(name: &str, m: &ModelProto) -> String {
     std::fs::create_dir_all(&dir).unwrap();
     let path: PathBuf = dir.join(format!("{name}.onnx"));
     std::fs::write(&path, m.encode_to_vec()).unwrap();
-    let err = Policy::load(&path).err().unwrap_or_else(|| panic!("{name}: a broken model loaded"));
+    let err = Policy::load(&path)
+        .err()
+        .unwrap_or_else(|| panic!("{name}: a broken model loaded"));
     err.to_string()
 }
 
@@ -37,7 +42,10 @@ fn assert_mentions(msg: &str, needles: &[&str]) {
 fn unknown_variant_is_named() {
     let mut m = tiny();
     set_meta(&mut m, "geeco.variant", "geeco-x");
-    assert_mentions(&load_broken("variant", &m), &["unknown variant 'geeco-x'", "geeco-f, geeco-d"]);
+    assert_mentions(
+        &load_broken("variant", &m),
+        &["unknown variant 'geeco-x'", "geeco-f, geeco-d"],
+    );
 }
 
 #[test]
@@ -51,7 +59,10 @@ fn missing_metadata_is_named() {
 fn resolution_that_disagrees_with_the_input_shapes_is_reported() {
     let mut m = tiny();
     set_meta(&mut m, "geeco.res", "64");
-    assert_mentions(&load_broken("res", &m), &["input 'obs'", "[1, 3, 16, 16]", "expected [1, 3, 64, 64]"]);
+    assert_mentions(
+        &load_broken("res", &m),
+        &["input 'obs'", "[1, 3, 16, 16]", "expected [1, 3, 64, 64]"],
+    );
 }
 
 #[test]
@@ -60,15 +71,29 @@ fn inputs_of_another_variant_are_reported() {
     set_meta(&mut m, "geeco.variant", "geeco-d");
     assert_mentions(
         &load_broken("inputs", &m),
-        &["(geeco-d)", "obs, dyn, diff, joints, h, c", "expected [obs, diff, joints, h, c]"],
+        &[
+            "(geeco-d)",
+            "obs, dyn, diff, joints, h, c",
+            "expected [obs, diff, joints, h, c]",
+        ],
     );
 }
 
 #[test]
 fn missing_output_is_reported() {
     let mut m = tiny();
-    m.graph.as_mut().unwrap().output.retain(|o| o.name != "aux_obj");
-    assert_mentions(&load_broken("outputs", &m), &["outputs are [", "expected [dee, grip_logits, aux_ee, aux_obj"]);
+    m.graph
+        .as_mut()
+        .unwrap()
+        .output
+        .retain(|o| o.name != "aux_obj");
+    assert_mentions(
+        &load_broken("outputs", &m),
+        &[
+            "outputs are [",
+            "expected [dee, grip_logits, aux_ee, aux_obj",
+        ],
+    );
 }
 
 #[test]
@@ -77,6 +102,9 @@ fn a_file_that_is_not_onnx_is_reported() {
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("garbage.onnx");
     std::fs::write(&path, b"this is not a protobuf").unwrap();
-    let msg = Policy::load(&path).err().expect("garbage must not load").to_string();
+    let msg = Policy::load(&path)
+        .err()
+        .expect("garbage must not load")
+        .to_string();
     assert_mentions(&msg, &["garbage.onnx", "not a readable ONNX file"]);
 }

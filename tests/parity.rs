@@ -10,21 +10,33 @@ use geeco::policy::{Input, Policy};
 use serde_json::Value;
 
 fn data(name: &str) -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data")
+        .join(name)
 }
 
 fn floats(v: &Value) -> Vec<f32> {
-    v["data"].as_array().expect("data array").iter().map(|x| x.as_f64().unwrap() as f32).collect()
+    v["data"]
+        .as_array()
+        .expect("data array")
+        .iter()
+        .map(|x| x.as_f64().unwrap() as f32)
+        .collect()
 }
 
 fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
 }
 
 #[test]
 fn dynamic_images_match_python() {
-    let fx: Value = serde_json::from_str(&std::fs::read_to_string(data("dynimg_parity.json")).unwrap()).unwrap();
+    let fx: Value =
+        serde_json::from_str(&std::fs::read_to_string(data("dynimg_parity.json")).unwrap())
+            .unwrap();
     let tol = fx["tolerance"].as_f64().unwrap() as f32;
     let cases = fx["cases"].as_array().unwrap();
     assert!(cases.len() >= 10);
@@ -33,10 +45,16 @@ fn dynamic_images_match_python() {
         let h = case["h"].as_u64().unwrap() as usize;
         let w = dynimg::weights(h);
         let py_alpha = floats(&serde_json::json!({"data": case["alpha"]}));
-        assert!(max_abs_diff(&w, &py_alpha) <= 1e-6, "{name}: weights {w:?} vs {py_alpha:?}");
+        assert!(
+            max_abs_diff(&w, &py_alpha) <= 1e-6,
+            "{name}: weights {w:?} vs {py_alpha:?}"
+        );
 
         // frames_u8 is [H, 3, h, w] (already CHW), I_t = u8 / 255.
-        let frames: Vec<f32> = floats(&case["frames_u8"]).iter().map(|v| *v / 255.0).collect();
+        let frames: Vec<f32> = floats(&case["frames_u8"])
+            .iter()
+            .map(|v| *v / 255.0)
+            .collect();
         let n = frames.len() / h;
         let refs: Vec<&[f32]> = frames.chunks_exact(n).collect();
         let mut raw = vec![0.0; n];
@@ -56,7 +74,8 @@ fn tiny_models_match_pytorch_in_the_rust_runtime() {
         let fx: Value = serde_json::from_str(&std::fs::read_to_string(&fx_path).unwrap()).unwrap();
         let tol = fx["tolerance"].as_f64().unwrap() as f32;
         assert!(tol <= 1e-4);
-        let mut policy = Policy::load(&data(fx["onnx"].as_str().unwrap())).expect("load tiny model");
+        let mut policy =
+            Policy::load(&data(fx["onnx"].as_str().unwrap())).expect("load tiny model");
         assert_eq!(policy.meta().variant, variant);
         for case in fx["cases"].as_array().unwrap() {
             let inputs = &case["inputs"];
@@ -64,22 +83,40 @@ fn tiny_models_match_pytorch_in_the_rust_runtime() {
                 let values = floats(&inputs[input.name()]);
                 match input {
                     Input::H | Input::C => {}
-                    _ => policy.input_mut(*input).expect("data input").copy_from_slice(&values),
+                    _ => policy
+                        .input_mut(*input)
+                        .expect("data input")
+                        .copy_from_slice(&values),
                 }
             }
-            policy.set_lstm_state(&floats(&inputs["h"]), &floats(&inputs["c"])).unwrap();
+            policy
+                .set_lstm_state(&floats(&inputs["h"]), &floats(&inputs["c"]))
+                .unwrap();
             let out = policy.step().expect("step");
             let expect = &case["outputs"];
             let dee = floats(&expect["dee"]);
             let clipped: Vec<f32> = dee.iter().map(|v| v.clamp(-1.0, 1.0)).collect();
             let checks = [
                 ("dee", max_abs_diff(&out.dee, &clipped)),
-                ("grip_logits", max_abs_diff(&out.grip_logits, &floats(&expect["grip_logits"]))),
-                ("aux_ee", max_abs_diff(&out.aux_ee, &floats(&expect["aux_ee"]))),
-                ("aux_obj", max_abs_diff(&out.aux_obj, &floats(&expect["aux_obj"]))),
+                (
+                    "grip_logits",
+                    max_abs_diff(&out.grip_logits, &floats(&expect["grip_logits"])),
+                ),
+                (
+                    "aux_ee",
+                    max_abs_diff(&out.aux_ee, &floats(&expect["aux_ee"])),
+                ),
+                (
+                    "aux_obj",
+                    max_abs_diff(&out.aux_obj, &floats(&expect["aux_obj"])),
+                ),
             ];
             for (name, d) in checks {
-                assert!(d <= tol, "{variant} {}: {name} differs by {d}", case["name"]);
+                assert!(
+                    d <= tol,
+                    "{variant} {}: {name} differs by {d}",
+                    case["name"]
+                );
             }
         }
     }

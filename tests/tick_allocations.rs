@@ -74,14 +74,21 @@ fn the_tick_allocates_only_inside_tract() {
         obs.header = MsgHeader::new(KIND_OBSERVATION, i + 1, 0);
         obs.step = i as u32;
         obs.joints = [i as f32 * 1e-3; 7];
-        obs.pixels_mut().iter_mut().enumerate().for_each(|(k, p)| *p = (k as u64 + i) as u8);
+        obs.pixels_mut()
+            .iter_mut()
+            .enumerate()
+            .for_each(|(k, p)| *p = (k as u64 + i) as u8);
         let frame = ctl.accept(&obs, i).expect("valid frame");
         ctl.preprocess();
         let a1 = count();
         let out = ctl.infer().expect("inference");
         let a2 = count();
         encode(&mut cmd, &frame, &out, 0, 1);
-        telemetry.push(Event::Progress { ticks: i, deadline_misses: 0, last_latency_ns: 0 });
+        telemetry.push(Event::Progress {
+            ticks: i,
+            deadline_misses: 0,
+            last_latency_ns: 0,
+        });
         let _ = events.try_recv();
         let a3 = count();
         if i >= warmup {
@@ -97,6 +104,9 @@ fn the_tick_allocates_only_inside_tract() {
         model.display(),
         res
     );
-    assert_eq!(outside, 0, "the tick allocated {outside} times outside the tract call in {ticks} ticks");
+    assert_eq!(
+        outside, 0,
+        "the tick allocated {outside} times outside the tract call in {ticks} ticks"
+    );
     assert!(cmd.dee.iter().all(|v| v.is_finite()));
 }

@@ -162,7 +162,13 @@ fn run_expert_cmd(
     let mut sim = Sim::new(scenario)?;
     let mut tally = Tally::default();
     for spec in random_specs(scenario, seed, episodes) {
-        tally.add(&run_expert(&mut sim, &spec, steps, ActionNoise::NONE, |_, _, _| Ok(()))?);
+        tally.add(&run_expert(
+            &mut sim,
+            &spec,
+            steps,
+            ActionNoise::NONE,
+            |_, _, _| Ok(()),
+        )?);
     }
     let skill = sim.kit().skill;
     println!("expert on {scenario}: {episodes} episodes of {steps} steps, seed {seed}");

@@ -95,13 +95,19 @@ fn execution_noise_is_seeded_moves_the_arm_and_keeps_labels_clean() {
     let (a, a_labels, a_ok) = expert_run(3, noise);
     let (b, _, _) = expert_run(3, noise);
     assert_eq!(a, b, "the same seed must give the same perturbations");
-    assert!(clean_ok && a_ok, "the expert succeeds with and without noise on this seed");
+    assert!(
+        clean_ok && a_ok,
+        "the expert succeeds with and without noise on this seed"
+    );
     let moved = clean
         .iter()
         .zip(&a)
         .map(|(p, q)| (0..3).map(|i| (p[i] - q[i]).powi(2)).sum::<f64>().sqrt())
         .fold(0.0, f64::max);
-    assert!(moved > 0.005, "noise must perturb the path (max deviation {moved} m)");
+    assert!(
+        moved > 0.005,
+        "noise must perturb the path (max deviation {moved} m)"
+    );
     // The label is the clean expert's answer to the state it saw: the first step (same state in
     // both runs) has the same label; later labels differ because the states do.
     assert_eq!(clean_labels[0], a_labels[0]);
@@ -110,7 +116,13 @@ fn execution_noise_is_seeded_moves_the_arm_and_keeps_labels_clean() {
 
 #[test]
 fn bad_noise_settings_are_rejected_with_the_value() {
-    for (sigma, rate) in [(-0.1, 0.3), (f64::NAN, 0.3), (0.5, 1.5), (0.5, f64::NAN), (3.0, 0.1)] {
+    for (sigma, rate) in [
+        (-0.1, 0.3),
+        (f64::NAN, 0.3),
+        (0.5, 1.5),
+        (0.5, f64::NAN),
+        (3.0, 0.1),
+    ] {
         let err = ActionNoise::new(sigma, rate).unwrap_err().to_string();
         assert!(err.starts_with("noise "), "{err}");
     }

@@ -10,11 +10,17 @@ use crate::sim::Sim;
 
 pub fn target_image(side: &mut Sim, cam: &mut Camera, spec: &EpisodeSpec) -> Result<Vec<u8>> {
     let mut frame = Vec::new();
-    run_expert(side, spec, RECORD_STEPS, ActionNoise::NONE, |sim, step, _| {
-        if step + 1 == RECORD_STEPS {
-            frame = cam.render(sim)?.to_vec();
-        }
-        Ok(())
-    })?;
+    run_expert(
+        side,
+        spec,
+        RECORD_STEPS,
+        ActionNoise::NONE,
+        |sim, step, _| {
+            if step + 1 == RECORD_STEPS {
+                frame = cam.render(sim)?.to_vec();
+            }
+            Ok(())
+        },
+    )?;
     Ok(frame)
 }
