@@ -1,0 +1,99 @@
+"""Closed-loop model selection: the paper's way of choosing a checkpoint.
+
+    python3 models/scripts/select_checkpoint.py --run runs/X --scenario goal2cube2-pick \
+        --trials 20 --out models/X.onnx [--candidates step_8000.pt best.pt ...]
+
+Each candidate checkpoint of the run (default: every kept ``step_N.pt``, ``best.pt`` and
+``last.pt``) is exported to ONNX (RUN/onnx/), run by ``hil_sim eval`` in lockstep on the
+*validation* split (never the test split, which is kept for the reported table), and scored by
+its task success: place, then pick, then reach for pick-and-place; push, then reach for pushing.
+The winner's ONNX is copied to --out and the scores are written to RUN/selection.json.
+Needs the release binaries (``cargo build --release -p geeco -p hil_sim``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
+ORDER = {"pick": ("place", "pick", "reach"), "push": ("push", "reach")}
+
+
+def candidates(run: str, names: list[str] | None) -> list[str]:
+    if names:
+        paths = [n if os.path.isabs(n) else os.path.join(run, n) for n in names]
+    else:
+        steps = sorted(glob.glob(os.path.join(run, "step_*.pt")),
+                       key=lambda p: int(re.findall(r"\d+", os.path.basename(p))[0]))
+        paths = steps + [os.path.join(run, f) for f in ("best.pt", "last.pt")]
+    missing = [p for p in paths if not os.path.exists(p)]
+    if missing:
+        sys.exit(f"select_checkpoint: no such checkpoint: {', '.join(missing)}")
+    return paths
+
+
+def score(report: dict, skill: str) -> tuple:
+    return tuple(report["metrics"][m]["rate"] for m in ORDER[skill])
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--run", required=True, help="training run folder")
+    p.add_argument("--scenario", required=True)
+    p.add_argument("--trials", type=int, default=20, help="validation trials per candidate")
+    p.add_argument("--seed", type=int, default=7, help="the dataset's recording seed")
+    p.add_argument("--jobs", type=int, default=1)
+    p.add_argument("--out", required=True, help="where the selected ONNX goes")
+    p.add_argument("--candidates", nargs="*", help="checkpoint files (default: all kept ones)")
+    a = p.parse_args()
+    skill = "push" if a.scenario.endswith("push") else "pick"
+    hil_sim = os.path.join(ROOT, "target", "release", "hil_sim")
+    if not os.path.exists(hil_sim):
+        sys.exit(f"select_checkpoint: {hil_sim} missing; run cargo build --release -p geeco -p hil_sim")
+    onnx_dir = os.path.join(a.run, "onnx")
+    os.makedirs(onnx_dir, exist_ok=True)
+    import torch
+
+    results, seen = [], set()
+    for ck in candidates(a.run, a.candidates):
+        ck_step = torch.load(ck, map_location="cpu", weights_only=False).get("step")
+        if ck_step in seen:  # best.pt / last.pt are often a kept step_N.pt again
+            continue
+        seen.add(ck_step)
+        name = os.path.splitext(os.path.basename(ck))[0]
+        onnx = os.path.join(onnx_dir, f"{name}.onnx")
+        subprocess.run([sys.executable, "-m", "geeco_models.export", "--ckpt", ck, "--out", onnx],
+                       check=True, cwd=os.path.join(ROOT, "models"), stdout=subprocess.DEVNULL)
+        report = os.path.join(a.run, "onnx", f"{name}.val.json")
+        subprocess.run([hil_sim, "eval", "--model", onnx, "--scenario", a.scenario,
+                        "--trials", str(a.trials), "--mode", "lockstep", "--split", "val",
+                        "--seed", str(a.seed), "--jobs", str(a.jobs), "--report", report],
+                       check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+        r = json.load(open(report))
+        if not r.get("complete"):
+            sys.exit(f"select_checkpoint: the evaluation of {ck} did not complete: {r.get('failure')}")
+        s = score(r, skill)
+        step = int(r["model"].get("train_steps", -1))
+        results.append({"checkpoint": ck, "step": step, "onnx": onnx, "report": report,
+                        **{m: r["metrics"][m]["rate"] for m in ORDER[skill]}})
+        print(f"{name:>12} (step {step:>6}): " + ", ".join(
+            f"{m} {100 * v:5.1f} %" for m, v in zip(ORDER[skill], s)), flush=True)
+    # best score; among equals the later step (more training, same validation success)
+    best = max(results, key=lambda x: (tuple(x[m] for m in ORDER[skill]), x["step"]))
+    shutil.copyfile(best["onnx"], a.out)
+    sel = {"scenario": a.scenario, "split": "val", "trials": a.trials, "seed": a.seed,
+           "order": list(ORDER[skill]), "candidates": results, "selected": best}
+    with open(os.path.join(a.run, "selection.json"), "w") as f:
+        json.dump(sel, f, indent=2)
+    print(f"selected {best['checkpoint']} (step {best['step']}) -> {a.out}")
+
+
+if __name__ == "__main__":
+    main()
