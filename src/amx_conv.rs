@@ -974,6 +974,7 @@ mod tiles {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::conv_reference::Conv3x3;
 
     /// A one-conv model, optionally followed by ReLU, in plain tract f32.
     fn conv_model(
@@ -1121,33 +1122,20 @@ mod tests {
                     .as_slice::<f32>()
                     .unwrap()
                     .to_vec();
-                let mut worst = 0f64;
-                for o in 0..cout {
-                    for y in 0..oh {
-                        for xx in 0..ow {
-                            let mut acc = bv[o] as f64;
-                            for c in 0..cin {
-                                for t in 0..9 {
-                                    let iy = (y * stride + t / 3) as isize - pads[0] as isize;
-                                    let ix = (xx * stride + t % 3) as isize - pads[1] as isize;
-                                    if iy >= 0
-                                        && ix >= 0
-                                        && (iy as usize) < res
-                                        && (ix as usize) < res
-                                    {
-                                        let v = xv[c * res * res + iy as usize * res + ix as usize];
-                                        let v = if relu { v.max(0.0) } else { v };
-                                        acc += product(v, kv[(o * cin + c) * 9 + t]);
-                                    }
-                                }
-                            }
-                            if relu {
-                                acc = acc.max(0.0);
-                            }
-                            worst = worst.max((acc - got[(o * oh + y) * ow + xx] as f64).abs());
-                        }
-                    }
+                let worst = Conv3x3 {
+                    x: &xv,
+                    kernel: &kv,
+                    bias: &bv,
+                    cin,
+                    h: res,
+                    w: res,
+                    stride,
+                    pad_top: pads[0],
+                    pad_left: pads[1],
+                    relu_in: relu,
+                    relu_out: relu,
                 }
+                .max_abs_error(&got, oh, ow, product);
                 assert!(
                     worst < 1e-4,
                     "cin {cin} res {res} stride {stride} {precision:?}: max abs error {worst}"

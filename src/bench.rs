@@ -598,20 +598,17 @@ fn read_episode(path: &Path) -> Result<Episode, BenchError> {
         if t.get("dtype").and_then(|d| d.as_str()) != Some(dtype) {
             return Err(err(format!("tensor '{name}' is not {dtype}")));
         }
-        let shape: Vec<usize> = t["shape"]
-            .as_array()
-            .into_iter()
-            .flatten()
-            .filter_map(|d| d.as_u64())
-            .map(|d| d as usize)
-            .collect();
-        let off: Vec<usize> = t["data_offsets"]
-            .as_array()
-            .into_iter()
-            .flatten()
-            .filter_map(|d| d.as_u64())
-            .map(|d| d as usize)
-            .collect();
+        let usizes = |key: &str| -> Vec<usize> {
+            t[key]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter_map(|d| d.as_u64())
+                .map(|d| d as usize)
+                .collect()
+        };
+        let shape = usizes("shape");
+        let off = usizes("data_offsets");
         let data = match off.as_slice() {
             [a, b] if a <= b && 8 + n + b <= bytes.len() => &bytes[8 + n + a..8 + n + b],
             _ => return Err(err(format!("tensor '{name}' has bad offsets"))),

@@ -237,6 +237,7 @@ impl DirectConv {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::conv_reference::Conv3x3;
 
     /// Against a float64 evaluation of the same convolution, on an odd size with padding.
     #[test]
@@ -281,24 +282,20 @@ mod tests {
             .as_slice::<f32>()
             .unwrap()
             .to_vec();
-        let mut worst = 0f64;
-        for o in 0..cout {
-            for oy in 0..h {
-                for ox in 0..w {
-                    let mut acc = bv[o] as f64;
-                    for c in 0..cin {
-                        for t in 0..9 {
-                            let (iy, ix) = ((oy + t / 3) as isize - 1, (ox + t % 3) as isize - 1);
-                            if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < w {
-                                acc += xv[c * h * w + iy as usize * w + ix as usize] as f64
-                                    * kv[(o * cin + c) * 9 + t] as f64;
-                            }
-                        }
-                    }
-                    worst = worst.max((acc.max(0.0) - y[(o * h + oy) * w + ox] as f64).abs());
-                }
-            }
+        let worst = Conv3x3 {
+            x: &xv,
+            kernel: &kv,
+            bias: &bv,
+            cin,
+            h,
+            w,
+            stride: 1,
+            pad_top: 1,
+            pad_left: 1,
+            relu_in: false,
+            relu_out: true,
         }
+        .max_abs_error(&y, h, w, |v, k| v as f64 * k as f64);
         assert!(worst < 1e-5, "max abs error {worst}");
     }
 }

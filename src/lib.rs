@@ -11,6 +11,8 @@ pub mod buffer;
 pub mod clock;
 pub mod config;
 pub mod controller;
+#[cfg(all(test, target_arch = "x86_64"))]
+mod conv_reference;
 pub mod daemon;
 pub mod deadline;
 #[cfg(target_arch = "x86_64")]
