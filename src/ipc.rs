@@ -199,8 +199,10 @@ impl Bus {
             name: node_name.into(),
             reason: format!("{e:?}"),
         })?;
+        crate::shutdown::install();
         let node = NodeBuilder::new()
             .name(&name)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(IpcError::Node)?;
         let cleaned = node.try_cleanup_dead_nodes();
@@ -214,9 +216,14 @@ impl Bus {
         Ok(Self { node })
     }
 
-    /// Sleeps for `d`; returns `false` once SIGINT or SIGTERM was received.
+    /// Sleeps for `d`; returns `false` once SIGINT or SIGTERM was received (at any time since
+    /// the bus was opened: see [`crate::shutdown`]).
     pub fn wait(&self, d: Duration) -> bool {
-        self.node.wait(d).is_ok()
+        if crate::shutdown::requested() {
+            return false;
+        }
+        std::thread::sleep(d);
+        !crate::shutdown::requested()
     }
 
     pub fn controller_ports(&self, names: &ServiceNames) -> Result<ControllerPorts, IpcError> {

@@ -22,6 +22,7 @@ pub mod ipc;
 pub mod msg;
 pub mod policy;
 pub mod rt;
+pub mod shutdown;
 pub mod telemetry;
 
 /// Frames in the dynamic-image window (the paper's K).
