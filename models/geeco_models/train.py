@@ -253,6 +253,9 @@ def main(argv=None):
         if bad:
             raise SystemExit(f"--resume: {', '.join(bad)} differ from {cfg_path}; use a new --out")
         run_cfg["resumed_from_steps"] = old.get("steps")
+        for k in ("init_from_step", "init_from_dataset"):  # the warm start stays on record
+            if k in old:
+                run_cfg[k] = old[k]
     if dist_.main:
         _write_json(cfg_path, run_cfg)
 

@@ -54,6 +54,7 @@ def main() -> None:
     p.add_argument("--candidates", nargs="*", help="checkpoint files (default: all kept ones)")
     a = p.parse_args()
     skill = "push" if a.scenario.endswith("push") else "pick"
+    a.run, a.out = os.path.abspath(a.run), os.path.abspath(a.out)  # the export runs in models/
     hil_sim = os.path.join(ROOT, "target", "release", "hil_sim")
     if not os.path.exists(hil_sim):
         sys.exit(f"select_checkpoint: {hil_sim} missing; run cargo build --release -p geeco -p hil_sim")
@@ -69,8 +70,11 @@ def main() -> None:
         seen.add(ck_step)
         name = os.path.splitext(os.path.basename(ck))[0]
         onnx = os.path.join(onnx_dir, f"{name}.onnx")
-        subprocess.run([sys.executable, "-m", "geeco_models.export", "--ckpt", ck, "--out", onnx],
-                       check=True, cwd=os.path.join(ROOT, "models"), stdout=subprocess.DEVNULL)
+        done = subprocess.run([sys.executable, "-m", "geeco_models.export", "--ckpt", ck,
+                               "--out", onnx], cwd=os.path.join(ROOT, "models"),
+                              capture_output=True, text=True)
+        if done.returncode != 0:
+            sys.exit(f"select_checkpoint: exporting {ck} failed:\n{done.stderr[-2000:]}")
         report = os.path.join(a.run, "onnx", f"{name}.val.json")
         subprocess.run([hil_sim, "eval", "--model", onnx, "--scenario", a.scenario,
                         "--trials", str(a.trials), "--mode", "lockstep", "--split", "val",
