@@ -75,6 +75,7 @@ fn record_verify_resume_and_reject_corruption() {
             meta.episodes[0].task,
         ),
         100,
+        hil_sim::episode::ActionNoise::NONE,
     )
     .unwrap()
     .0;
@@ -140,5 +141,20 @@ fn a_file_that_is_not_safetensors_is_rejected() {
         read_episode(&dir, &meta, &meta.episodes[0]),
         Err(DatasetError::Safetensors { .. })
     ));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn noisy_recordings_say_so_and_refuse_to_resume_without_noise() {
+    let dir = temp_dir("noise");
+    let noise = hil_sim::episode::ActionNoise::new(0.5, 0.3).unwrap();
+    record(&RecordConfig {
+        noise,
+        ..config(&dir, 2)
+    })
+    .unwrap();
+    assert_eq!(Meta::load(&dir).unwrap().noise, noise);
+    let err = record(&config(&dir, 3)).unwrap_err().to_string();
+    assert!(err.contains("noise sigma 0.5 rate 0.3"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }

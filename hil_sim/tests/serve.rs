@@ -182,7 +182,14 @@ fn lockstep_applies_valid_commands_and_rejects_bad_ones() {
     assert_eq!(seen.task_seed, spec.seed);
     let mut sim = hil_sim::sim::Sim::new(spec.scenario).unwrap();
     let mut cam = hil_sim::camera::Camera::new(&sim, RES).unwrap();
-    let (demo, _) = hil_sim::recorder::record_episode(&mut sim, &mut cam, &spec, 100).unwrap();
+    let (demo, _) = hil_sim::recorder::record_episode(
+        &mut sim,
+        &mut cam,
+        &spec,
+        100,
+        hil_sim::episode::ActionNoise::NONE,
+    )
+    .unwrap();
     assert_eq!(seen.target, demo.rgb[99 * RES * RES * 3..].to_vec());
 }
 

@@ -17,6 +17,21 @@ import platform
 import onnx
 
 
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
+
+
+def _json(path: str) -> dict:
+    return json.load(open(path)) if os.path.exists(path) else {}
+
+
+def noise_text(cfg: dict) -> str:
+    noise = _json(os.path.join(cfg.get("data", ""), "meta.json")).get("noise") or {}
+    if not noise.get("sigma") or not noise.get("rate"):
+        return ""
+    return (f" recorded with execution noise sigma {noise['sigma']} at rate {noise['rate']} "
+            "(labels clean)")
+
+
 def pct(m: dict) -> str:
     return f"{100 * m['rate']:.1f} ± {100 * m['half_width']:.1f}"
 
@@ -47,9 +62,10 @@ def main() -> None:
         "## Training",
         "",
         f"- Data: {cfg.get('train_episodes')} training episodes ({cfg.get('train_windows')} windows) of "
-        f"`{cfg.get('scenario')}` expert demonstrations, {cfg.get('val_episodes')} validation episodes for selection.",
+        f"`{cfg.get('scenario')}` expert demonstrations{noise_text(cfg)}, "
+        f"{cfg.get('val_episodes')} validation episodes for the validation loss.",
         f"- Optimiser: Adam, lr {cfg.get('lr')}, batch {cfg.get('batch')}, truncated-BPTT length {cfg.get('seq_len')}, "
-        f"seed {cfg.get('seed')}; selection: {cfg.get('selection')}.",
+        f"seed {cfg.get('seed')}, forward pass {'bf16 autocast' if cfg.get('amp') == 'bf16' else 'float32'}.",
         f"- Machine: {platform.processor() or platform.machine()}, device {cfg.get('device')}, "
         f"{cfg.get('threads')} thread(s), torch {cfg.get('torch')}.",
     ]
@@ -60,6 +76,36 @@ def main() -> None:
         if key in summary:
             v = summary[key]
             lines.append(f"- {label}: {v:.4g}" if isinstance(v, float) else f"- {label}: {v}")
+    wall = summary.get("wall_s_total", 0.0)
+    if cfg.get("init_from"):
+        base_dir = os.path.dirname(cfg["init_from"])
+        base = _json(os.path.join(base_dir, "summary.json"))
+        base_cfg = _json(os.path.join(base_dir, "config.json"))
+        wall += base.get("wall_s_total", 0.0)
+        lines.append(
+            f"- Warm start: the weights of `{os.path.relpath(cfg['init_from'], ROOT)}` (step "
+            f"{cfg.get('init_from_step')}, trained on `{cfg.get('init_from_dataset')}` with lr "
+            f"{base_cfg.get('lr')}, {base_cfg.get('threads')} thread(s), "
+            f"{'bf16' if base_cfg.get('amp') == 'bf16' else 'float32'}, "
+            f"{base.get('wall_s_total', float('nan')):.0f} s).")
+        lines.append(f"- Training wall time in all: {wall:.0f} s ({wall / 60:.0f} min).")
+    sel = _json(os.path.join(a.run, "selection.json"))
+    lines += ["", "## Selection", ""]
+    if sel:
+        order = sel["order"]
+        lines += [
+            f"Closed loop on the validation split (`hil_sim eval --split val`, {sel['trials']} trials "
+            f"each, lockstep), ranked by {', then '.join(order)} (`models/scripts/select_checkpoint.py`):",
+            "",
+            "| checkpoint | step | " + " | ".join(order) + " |",
+            "| --- | --- | " + " | ".join("---" for _ in order) + " |",
+        ]
+        for c in sel["candidates"]:
+            mark = " (selected)" if c["step"] == sel["selected"]["step"] else ""
+            lines.append(f"| {os.path.basename(c['checkpoint'])}{mark} | {c['step']} | "
+                         + " | ".join(f"{100 * c[m]:.0f} %" for m in order) + " |")
+    else:
+        lines.append(f"{cfg.get('selection')}.")
     lines += ["", "## Closed-loop success (hil_sim eval, held-out test split)", ""]
     for path in a.eval:
         r = json.load(open(path))
