@@ -3,9 +3,11 @@
 //! global allocator. Everything outside the tract call must be allocation-free; the tract call's
 //! own allocations are counted and printed (README, "Allocation on the tick").
 //!
-//! This file holds a single test so no other test thread allocates while it counts.
+//! Only the test's own thread is counted: the harness's threads allocate too (the "has been
+//! running for over 60 seconds" notice on a loaded machine, for one).
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 
@@ -19,18 +21,28 @@ struct Counting;
 static ALLOCS: AtomicU64 = AtomicU64::new(0);
 static BYTES: AtomicU64 = AtomicU64::new(0);
 
+thread_local! {
+    /// Set on the thread that runs the ticks; const-initialised, so reading it never allocates.
+    static COUNTED: Cell<bool> = const { Cell::new(false) };
+}
+
+fn note(bytes: usize) {
+    if COUNTED.try_with(Cell::get).unwrap_or(false) {
+        ALLOCS.fetch_add(1, Relaxed);
+        BYTES.fetch_add(bytes as u64, Relaxed);
+    }
+}
+
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Relaxed);
-        BYTES.fetch_add(l.size() as u64, Relaxed);
+        note(l.size());
         unsafe { System.alloc(l) }
     }
     unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
         unsafe { System.dealloc(p, l) }
     }
     unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Relaxed);
-        BYTES.fetch_add(n as u64, Relaxed);
+        note(n);
         unsafe { System.realloc(p, l, n) }
     }
 }
@@ -49,6 +61,7 @@ fn zeroed<T>() -> Box<T> {
 
 #[test]
 fn the_tick_allocates_only_inside_tract() {
+    COUNTED.with(|c| c.set(true));
     let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tiny64_geeco-f.onnx");
     let policy = Policy::load(&model).expect("load model");
     let res = policy.res() as u16;
