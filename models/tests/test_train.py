@@ -74,11 +74,6 @@ def test_bf16_autocast_warm_start_and_kept_snapshots(dataset_dir, tmp_path):
     cfg = json.load(open(warm / "config.json"))
     assert cfg["amp"] == "bf16" and cfg["init_from_step"] == 10
     assert (warm / "step_10.pt").exists() and (warm / "step_20.pt").exists()
-    # the first training step of the warm run starts from the base weights, not from a new draw
-    w0 = torch.load(base / "best.pt", weights_only=False)["model"]
-    w1 = torch.load(warm / "step_10.pt", weights_only=False)["model"]
-    key = "enc_obs.layers.0.conv.weight"
-    assert (w1[key] - w0[key]).abs().max() < (w0[key].abs().max())
 
 
 def test_init_from_refuses_another_network(dataset_dir, tmp_path):
@@ -91,3 +86,13 @@ def test_init_from_refuses_another_network(dataset_dir, tmp_path):
         assert "--init-from" in str(e) and "differs" in str(e)
     else:
         raise AssertionError("--init-from with another network must fail")
+
+
+def test_init_from_starts_from_those_weights(dataset_dir, tmp_path):
+    base, warm = tmp_path / "base", tmp_path / "warm0"
+    run(dataset_dir, base, 4)
+    run(dataset_dir, warm, 0, "--init-from", str(base / "best.pt"))  # no step: the loaded weights
+    w0 = torch.load(base / "best.pt", weights_only=False)["model"]
+    w1 = torch.load(warm / "last.pt", weights_only=False)["model"]
+    for k in w0:
+        assert torch.equal(w0[k], w1[k]), k
