@@ -11,8 +11,11 @@ One gradient step = the next ``--seq-len`` consecutive windows of each of ``--ba
 (see data.py for why). Adam, lr 1e-4. Every ``--val-every`` steps the validation split (whole
 episodes from a zero state, at most ``--val-episodes`` of them) is evaluated; the checkpoint with
 the lowest validation *action* loss (MSE(dee) + CE(grip), the part of the loss that drives the
-robot; the total with lambda is logged too) is kept as ``best.pt``. This is model selection by
-validation loss; closed-loop selection in hil_sim comes with the evaluation harness.
+robot; the total with lambda is logged too) is kept as ``best.pt``. That is selection by
+validation loss only; the shipped models are chosen in closed loop among the kept snapshots by
+``models/scripts/select_checkpoint.py`` (hil_sim eval on the validation split), as in the paper.
+The learning rate is constant unless ``--lr-decay-from S`` asks for a linear decay from ``--lr``
+at step S to ``--lr-final`` at ``--steps`` (a run can switch it on when resumed).
 
 RUN_DIR holds: config.json (the run's configuration), last.pt (+ streams_r<rank>.pt, for
 --resume), best.pt, metrics.jsonl, summary.json. Ctrl-C / SIGTERM write last.pt before exiting.
@@ -69,6 +72,9 @@ def parse_args(argv=None):
     p.add_argument("--seq-len", type=int, default=1,
                    help="consecutive windows per stream per step (truncated-BPTT length)")
     p.add_argument("--lr", type=float, default=1e-4)
+    p.add_argument("--lr-decay-from", type=int, default=None, metavar="STEP",
+                   help="decay the lr linearly from --lr at STEP to --lr-final at --steps")
+    p.add_argument("--lr-final", type=float, default=1e-5, help="lr at --steps when decaying")
     p.add_argument("--width", type=float, default=1.0, help="encoder filter multiplier")
     p.add_argument("--hidden", type=int, default=128, help="LSTM / FC size")
     p.add_argument("--seed", type=int, default=0)
@@ -136,6 +142,15 @@ class Dist:
             dist.destroy_process_group()
 
 
+def lr_at(step: int, base: float, total: int, decay_from: int | None, final: float) -> float:
+    """The learning rate for gradient step ``step`` (0-based): ``base`` until ``decay_from``,
+    then a straight line to ``final`` at ``total``."""
+    if decay_from is None or step < decay_from:
+        return base
+    frac = min(1.0, (step - decay_from) / max(1, total - decay_from))
+    return base + frac * (final - base)
+
+
 def _atomic_save(obj, path):
     tmp = path + ".tmp"
     torch.save(obj, tmp)
@@ -193,6 +208,10 @@ def warmup_streams(model, ds, batcher, h, c, device):
 
 def main(argv=None):
     args = parse_args(argv)
+    if args.lr_decay_from is not None and not 0 <= args.lr_decay_from < args.steps:
+        raise SystemExit(f"--lr-decay-from {args.lr_decay_from} must lie in [0, --steps {args.steps})")
+    if not args.lr_final > 0:
+        raise SystemExit(f"--lr-final {args.lr_final} must be > 0")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     dist_ = Dist(args.device)
     dev = dist_.device
@@ -235,6 +254,8 @@ def main(argv=None):
         "variant": args.variant, "res": args.res, "width": args.width, "hidden": args.hidden,
         "k": net_cfg.k, "lam": args.lam, "batch": args.batch, "seq_len": args.seq_len,
         "lr": args.lr, "seed": args.seed, "clip_dee": args.clip_dee, "steps": args.steps,
+        "lr_decay_from": args.lr_decay_from,
+        "lr_final": args.lr_final if args.lr_decay_from is not None else None,
         "data": os.path.abspath(args.data), "dataset": D.dataset_id(args.data, meta),
         "scenario": meta.get("scenario"), "train_episodes": ds.n_episodes,
         "train_windows": len(ds), "val_episodes": vds.n_episodes if vds else 0,
@@ -364,6 +385,9 @@ def main(argv=None):
             with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=args.amp == "bf16"):
                 out, h, c = train_model(inp, h, c, reset)
             loss, parts = loss_fn({k: v.float() for k, v in out.items()}, tgt, args.lam)
+            lr = lr_at(step, args.lr, args.steps, args.lr_decay_from, args.lr_final)
+            for group in opt.param_groups:
+                group["lr"] = lr
             opt.zero_grad(set_to_none=True)
             loss.backward()
             grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), math.inf)
@@ -375,7 +399,7 @@ def main(argv=None):
             if dist_.main and (step % args.log_every == 0 or step == args.steps):
                 dt = time.perf_counter() - t_log
                 rec = {"step": step, "loss": float(loss.detach()), **{k: float(v) for k, v in parts.items()},
-                       "grad_norm": float(grad_norm),
+                       "grad_norm": float(grad_norm), "lr": lr,
                        "windows_per_s": n_log * dist_.world / dt, "wall_s": time.time() - t_start}
                 metrics.write(json.dumps(rec) + "\n")
                 metrics.flush()

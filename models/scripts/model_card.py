@@ -32,6 +32,13 @@ def noise_text(cfg: dict) -> str:
             "(labels clean)")
 
 
+def lr_text(cfg: dict) -> str:
+    if cfg.get("lr_decay_from") is None:
+        return f"{cfg.get('lr')}"
+    return (f"{cfg.get('lr')} to step {cfg['lr_decay_from']}, then linear to {cfg.get('lr_final')} "
+            f"at step {cfg.get('steps')}")
+
+
 def pct(m: dict) -> str:
     return f"{100 * m['rate']:.1f} ± {100 * m['half_width']:.1f}"
 
@@ -64,7 +71,7 @@ def main() -> None:
         f"- Data: {cfg.get('train_episodes')} training episodes ({cfg.get('train_windows')} windows) of "
         f"`{cfg.get('scenario')}` expert demonstrations{noise_text(cfg)}, "
         f"{cfg.get('val_episodes')} validation episodes for the validation loss.",
-        f"- Optimiser: Adam, lr {cfg.get('lr')}, batch {cfg.get('batch')}, truncated-BPTT length {cfg.get('seq_len')}, "
+        f"- Optimiser: Adam, lr {lr_text(cfg)}, batch {cfg.get('batch')}, truncated-BPTT length {cfg.get('seq_len')}, "
         f"seed {cfg.get('seed')}, forward pass {'bf16 autocast' if cfg.get('amp') == 'bf16' else 'float32'}.",
         f"- Machine: {platform.processor() or platform.machine()}, device {cfg.get('device')}, "
         f"{cfg.get('threads')} thread(s), torch {cfg.get('torch')}.",
@@ -77,17 +84,20 @@ def main() -> None:
             v = summary[key]
             lines.append(f"- {label}: {v:.4g}" if isinstance(v, float) else f"- {label}: {v}")
     wall = summary.get("wall_s_total", 0.0)
-    if cfg.get("init_from"):
-        base_dir = os.path.dirname(cfg["init_from"])
+    link = cfg
+    while link.get("init_from"):  # the warm-start chain, newest first
+        base_dir = os.path.dirname(link["init_from"])
         base = _json(os.path.join(base_dir, "summary.json"))
         base_cfg = _json(os.path.join(base_dir, "config.json"))
         wall += base.get("wall_s_total", 0.0)
         lines.append(
-            f"- Warm start: the weights of `{os.path.relpath(cfg['init_from'], ROOT)}` (step "
-            f"{cfg.get('init_from_step')}, trained on `{cfg.get('init_from_dataset')}` with lr "
-            f"{base_cfg.get('lr')}, {base_cfg.get('threads')} thread(s), "
+            f"- Warm start: the weights of `{os.path.relpath(link['init_from'], ROOT)}` (step "
+            f"{link.get('init_from_step')}, trained on `{link.get('init_from_dataset')}` with lr "
+            f"{lr_text(base_cfg)}, {base_cfg.get('threads')} thread(s), "
             f"{'bf16' if base_cfg.get('amp') == 'bf16' else 'float32'}, "
-            f"{base.get('wall_s_total', float('nan')):.0f} s).")
+            f"{base.get('wall_s_total', float('nan')):.0f} s in that run).")
+        link = base_cfg
+    if cfg.get("init_from"):
         lines.append(f"- Training wall time in all: {wall:.0f} s ({wall / 60:.0f} min).")
     sel = _json(os.path.join(a.run, "selection.json"))
     lines += ["", "## Selection", ""]

@@ -96,3 +96,26 @@ def test_init_from_starts_from_those_weights(dataset_dir, tmp_path):
     w1 = torch.load(warm / "last.pt", weights_only=False)["model"]
     for k in w0:
         assert torch.equal(w0[k], w1[k]), k
+
+
+def test_lr_schedule_is_constant_then_linear():
+    assert train.lr_at(0, 1e-4, 100, None, 1e-5) == 1e-4
+    assert train.lr_at(99, 1e-4, 100, None, 1e-5) == 1e-4
+    assert train.lr_at(49, 1e-4, 100, 50, 1e-5) == 1e-4
+    assert np.isclose(train.lr_at(75, 1e-4, 100, 50, 1e-5), 5.5e-5)
+    assert np.isclose(train.lr_at(100, 1e-4, 100, 50, 1e-5), 1e-5)
+
+
+def test_resume_switches_on_lr_decay(dataset_dir, tmp_path):
+    out = tmp_path / "decay"
+    run(dataset_dir, out, 6)
+    run(dataset_dir, out, 12, "--resume", "--lr-decay-from", "8", "--lr-final", "1e-4")
+    lrs = [r["lr"] for r in map(json.loads, open(out / "metrics.jsonl")) if "lr" in r]
+    assert lrs[:8] == [1e-3] * 8 and lrs[-1] < lrs[-2] < lrs[8] == 1e-3, lrs
+    assert json.load(open(out / "config.json"))["lr_decay_from"] == 8
+    try:
+        run(dataset_dir, tmp_path / "bad", 4, "--lr-decay-from", "4")
+    except SystemExit as e:
+        assert "--lr-decay-from 4" in str(e)
+    else:
+        raise AssertionError("a decay that starts at --steps must be refused")
