@@ -2,6 +2,11 @@
 
     python -m geeco_models.export --ckpt RUN_DIR[/best.pt] --out policy.onnx
 
+``load_onnx`` is the inverse: it rebuilds the PyTorch network from an exported file (weights,
+variant, resolution, width, hidden size), so a shipped model can be the warm start of a new run
+(``train --init-from model.onnx``) when its checkpoint is gone. The rebuilt network is run against
+the file with onnxruntime and refused unless both agree.
+
 Graph: static shapes, batch 1, opset 17 (torch's dynamo exporter writes opset 18; the optimised
 graph holds only Conv (TF-SAME padding folded into its asymmetric ``pads``), Relu, MatMul/Gemm,
 Add, Mul, Sub, Sigmoid, Tanh, Slice, Reshape, Unsqueeze, Expand, Concat, which onnx's version
@@ -22,11 +27,12 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from .nets import GeecoNet, build
+from .nets import FILTERS, GeecoNet, build
 
 log = logging.getLogger("geeco_models.export")
 
 OPSET = 17
+FIRST_FILTERS = FILTERS[0]
 OUTPUT_NAMES = ("dee", "grip_logits", "aux_ee", "aux_obj", "h_out", "c_out")
 
 
@@ -161,6 +167,65 @@ def ort_step(path: str, net: GeecoNet, xs):
     sess = ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
     feeds = {n: x.numpy() for (n, _), x in zip(input_spec(net), xs)}
     return sess.run(list(OUTPUT_NAMES), feeds)
+
+
+def load_onnx(path: str, tol: float = 1e-4):
+    """(network, metadata) rebuilt from an exported ONNX file.
+
+    Initialisers keep their PyTorch names, except the weights of linear layers, which the
+    exporter stores transposed under generated names: such a weight is the B input of the MatMul
+    whose output is added to ``<layer>.bias``. The result is checked against onnxruntime on random
+    inputs (max abs difference <= ``tol``); any mismatch raises ``ValueError`` naming the file.
+    """
+    import onnx
+    from onnx import numpy_helper
+
+    from .nets import NetConfig
+
+    try:
+        model = onnx.load(path)
+    except Exception as e:  # noqa: BLE001 - onnx raises several types for a bad file
+        raise ValueError(f"{path}: not a readable ONNX model ({e})") from e
+    meta = {p.key: p.value for p in model.metadata_props}
+    missing = [k for k in ("geeco.variant", "geeco.res", "geeco.k") if k not in meta]
+    if missing:
+        raise ValueError(f"{path}: metadata {missing} missing; expected a geeco_models export")
+    if meta.get("geeco.aux_frame") != "world":
+        raise ValueError(f"{path}: geeco.aux_frame {meta.get('geeco.aux_frame')!r}, expected 'world'")
+    inits = {i.name: numpy_helper.to_array(i) for i in model.graph.initializer}
+    producer = {o: n for n in model.graph.node for o in n.output}
+    weights = {k: v for k, v in inits.items() if k.startswith("net.")}
+    for node in model.graph.node:  # Add(MatMul(x, W^T), <layer>.bias) -> <layer>.weight = W
+        bias = next((i for i in node.input if i.startswith("net.") and i.endswith(".bias")), None)
+        if node.op_type != "Add" or bias is None:
+            continue
+        mm = next((producer[i] for i in node.input if i in producer), None)
+        if mm is not None and mm.op_type == "MatMul" and mm.input[1] in inits:
+            weights.setdefault(bias[:-len("bias")] + "weight", inits[mm.input[1]].T)
+    try:
+        first = weights["net.enc_obs.layers.0.conv.weight"]
+        hidden = int(weights["net.cell.hh.weight"].shape[1])
+    except KeyError as e:
+        raise ValueError(f"{path}: no initialiser {e}; expected a geeco_models export") from e
+    cfg = NetConfig(variant=meta["geeco.variant"], res=int(meta["geeco.res"]),
+                    k=int(meta["geeco.k"]), width=first.shape[0] / FIRST_FILTERS, hidden=hidden,
+                    aux_centre=tuple(float(x) for x in weights["net.aux_centre"]),
+                    aux_scale=float(weights["net.aux_scale"]))
+    net = build(cfg)
+    state = {k[len("net."):]: torch.from_numpy(np.array(v, dtype=np.float32)) for k, v in weights.items()}
+    try:
+        net.load_state_dict(state, strict=True)
+    except RuntimeError as e:
+        raise ValueError(f"{path}: weights do not fit {cfg.variant} at {cfg.res} px ({e})") from e
+    net.eval()
+    diff = 0.0
+    for seed, zero in ((2, False), (3, True)):
+        xs = random_inputs(net, seed=seed, zero_state=zero)
+        diff = max(diff, max(float(np.abs(a - b).max())
+                             for a, b in zip(torch_step(net, xs), ort_step(path, net, xs))))
+    if diff > tol:
+        raise ValueError(f"{path}: the rebuilt network differs from the file by {diff:.3g} > {tol}")
+    return net, meta
 
 
 def load_checkpoint(path: str):

@@ -97,8 +97,9 @@ def parse_args(argv=None):
                    help="bf16 autocast for the forward pass (weights, optimiser and validation "
                         "stay float32); on CPUs with AMX (this one) a step is about 2x faster")
     p.add_argument("--init-from", default=None, metavar="CKPT",
-                   help="start a fresh run from this checkpoint's weights (same variant, res, "
-                        "width, hidden), e.g. another task's best.pt; optimiser starts anew")
+                   help="start a fresh run from the weights of a checkpoint (.pt) or of an "
+                        "exported model (.onnx, e.g. a shipped one), same variant, res, width, "
+                        "hidden; the optimiser starts anew")
     p.add_argument("--keep-every", type=int, default=0,
                    help="also keep the weights every N steps as step_N.pt (for closed-loop "
                         "selection with hil_sim eval --split val); 0 = off")
@@ -140,6 +141,37 @@ class Dist:
             import torch.distributed as dist
 
             dist.destroy_process_group()
+
+
+STRUCTURE_KEYS = ("variant", "res", "width", "hidden", "k", "aux_scale")
+
+
+def warm_start_weights(path: str, net_cfg: NetConfig) -> dict:
+    """{model: state_dict, step, dataset} of a checkpoint (.pt) or of a shipped export (.onnx,
+    rebuilt by export.load_onnx); refuses another network than ``net_cfg``."""
+    if path.endswith(".onnx"):
+        from .export import load_onnx
+
+        try:
+            net, meta = load_onnx(path)
+        except ValueError as e:
+            raise SystemExit(f"--init-from {e}") from e
+        theirs = net.cfg.to_dict()
+        init = {"model": net.state_dict(), "step": int(meta.get("geeco.train_steps", 0)),
+                "dataset": meta.get("geeco.dataset")}
+    else:
+        ck = torch.load(path, map_location="cpu", weights_only=False)
+        theirs = ck.get("net") or {}
+        init = {"model": ck["model"], "step": ck.get("step"),
+                "dataset": (ck.get("config") or {}).get("dataset")}
+    ours = net_cfg.to_dict()
+    same_aux = (np.allclose(theirs.get("aux_centre", ()), ours["aux_centre"], atol=1e-6)
+                and math.isclose(theirs.get("aux_scale", 0.0), ours["aux_scale"], rel_tol=1e-6))
+    if any(theirs.get(k) != ours[k] for k in STRUCTURE_KEYS) or not same_aux:
+        raise SystemExit(f"--init-from {path}: its network "
+                         f"{ {k: theirs.get(k) for k in STRUCTURE_KEYS} } differs from this run's "
+                         f"{ {k: ours[k] for k in STRUCTURE_KEYS} }")
+    return init
 
 
 def lr_at(step: int, base: float, total: int, decay_from: int | None, final: float) -> float:
@@ -308,16 +340,13 @@ def main(argv=None):
                 torch.set_rng_state(st["torch_rng"])
         log.info("resumed at step %d (best val %.4f)", step, best)
     if args.init_from and not resume:
-        init = torch.load(args.init_from, map_location=dev, weights_only=False)
-        if init.get("net") != net_cfg.to_dict():
-            raise SystemExit(f"--init-from {args.init_from}: its network {init.get('net')} "
-                             f"differs from this run's {net_cfg.to_dict()}")
+        init = warm_start_weights(args.init_from, net_cfg)
         model.load_state_dict(init["model"])
-        run_cfg["init_from_step"] = init.get("step")
-        run_cfg["init_from_dataset"] = (init.get("config") or {}).get("dataset")
+        run_cfg["init_from_step"] = init["step"]
+        run_cfg["init_from_dataset"] = init["dataset"]
         if dist_.main:
             _write_json(cfg_path, run_cfg)
-        log.info("initialised from %s (step %s)", args.init_from, init.get("step"))
+        log.info("initialised from %s (step %s)", args.init_from, init["step"])
     if batcher.needs_warmup:
         h, c = warmup_streams(model, ds, batcher, h, c, dev)
 

@@ -13,6 +13,7 @@ import argparse
 import json
 import os
 import platform
+import re
 
 import onnx
 
@@ -37,6 +38,17 @@ def lr_text(cfg: dict) -> str:
         return f"{cfg.get('lr')}"
     return (f"{cfg.get('lr')} to step {cfg['lr_decay_from']}, then linear to {cfg.get('lr_final')} "
             f"at step {cfg.get('steps')}")
+
+
+def card_wall_s(card: str) -> float:
+    """The total training wall time an earlier card states (its "in all" line, else its run's)."""
+    text = open(card).read() if os.path.exists(card) else ""
+    found = re.search(r"Training wall time in all: (\d+) s", text) or re.search(
+        r"Wall time, s: (\d+)", text)
+    if not found:
+        raise SystemExit(f"{card}: no training wall time found; the card of a warm-start model "
+                         "must lie beside its .onnx")
+    return float(found.group(1))
 
 
 def pct(m: dict) -> str:
@@ -86,6 +98,14 @@ def main() -> None:
     wall = summary.get("wall_s_total", 0.0)
     link = cfg
     while link.get("init_from"):  # the warm-start chain, newest first
+        if link["init_from"].endswith(".onnx"):  # an exported model: its card lies beside it
+            base_wall = card_wall_s(link["init_from"][:-len(".onnx")] + ".md")
+            wall += base_wall
+            lines.append(
+                f"- Warm start: the exported model `{os.path.relpath(link['init_from'], ROOT)}` "
+                f"(step {link.get('init_from_step')}, trained on `{link.get('init_from_dataset')}`; "
+                f"its own card beside it gives {base_wall:.0f} s of training in all).")
+            break
         base_dir = os.path.dirname(link["init_from"])
         base = _json(os.path.join(base_dir, "summary.json"))
         base_cfg = _json(os.path.join(base_dir, "config.json"))

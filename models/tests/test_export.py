@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from geeco_models import train
-from geeco_models.export import (OUTPUT_NAMES, export_onnx, input_spec, main as export_main,
+from geeco_models.export import (OUTPUT_NAMES, export_onnx, input_spec, load_onnx, main as export_main,
                                  metadata, ort_step, random_inputs, torch_step)
 from geeco_models.nets import VARIANTS, build
 from conftest import REPO_TESTS_DATA
@@ -97,3 +97,30 @@ def test_committed_tiny_models(variant):
         got = sess.run(list(OUTPUT_NAMES), feeds)
         for name, g in zip(OUTPUT_NAMES, got):
             assert np.abs(g - load_arr(case["outputs"][name])).max() <= 1e-5, (variant, name)
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_load_onnx_rebuilds_the_exported_network(variant, tmp_path):
+    torch.manual_seed(1)
+    net = build(variant=variant, res=16, width=1 / 8, hidden=16)
+    p = str(tmp_path / f"{variant}.onnx")
+    export_onnx(net, p, metadata(variant, 16, 4, 1, "ds", 9, "abc123"))
+    back, meta = load_onnx(p)
+    assert back.cfg.variant == variant and back.cfg.res == 16 and back.cfg.hidden == 16
+    assert back.cfg.width == net.cfg.width and meta["geeco.train_steps"] == "9"
+    ref, got = net.state_dict(), back.state_dict()
+    assert ref.keys() == got.keys()
+    for k in ref:
+        assert torch.equal(ref[k], got[k]), k
+
+
+def test_load_onnx_refuses_what_is_not_a_geeco_export(tmp_path):
+    junk = tmp_path / "junk.onnx"
+    junk.write_bytes(b"not a model")
+    with pytest.raises(ValueError, match="junk.onnx: not a readable ONNX model"):
+        load_onnx(str(junk))
+    net = build(variant="geeco-d", res=16, width=1 / 8, hidden=16)
+    p = str(tmp_path / "nometa.onnx")
+    export_onnx(net, p, {"geeco.aux_frame": "world"})
+    with pytest.raises(ValueError, match="nometa.onnx: metadata .*geeco.variant"):
+        load_onnx(p)

@@ -98,6 +98,29 @@ def test_init_from_starts_from_those_weights(dataset_dir, tmp_path):
         assert torch.equal(w0[k], w1[k]), k
 
 
+def test_init_from_onnx_starts_from_the_exported_weights(dataset_dir, tmp_path):
+    from geeco_models.export import main as export_main
+
+    base, warm = tmp_path / "base", tmp_path / "warm_onnx"
+    run(dataset_dir, base, 4)
+    onnx_path = tmp_path / "base.onnx"
+    assert export_main(["--ckpt", str(base / "best.pt"), "--out", str(onnx_path)]) == 0
+    run(dataset_dir, warm, 0, "--init-from", str(onnx_path))
+    w0 = torch.load(base / "best.pt", weights_only=False)["model"]
+    w1 = torch.load(warm / "last.pt", weights_only=False)["model"]
+    assert w0.keys() == w1.keys()
+    for k in w0:
+        assert torch.equal(w0[k], w1[k]), k
+    cfg = json.load(open(warm / "config.json"))
+    assert cfg["init_from"].endswith("base.onnx") and cfg["init_from_step"] == 4
+    try:
+        run(dataset_dir, tmp_path / "other", 0, "--init-from", str(onnx_path), "--hidden", "16")
+    except SystemExit as e:
+        assert "differs" in str(e)
+    else:
+        raise AssertionError("--init-from an .onnx of another network must fail")
+
+
 def test_lr_schedule_is_constant_then_linear():
     assert train.lr_at(0, 1e-4, 100, None, 1e-5) == 1e-4
     assert train.lr_at(99, 1e-4, 100, None, 1e-5) == 1e-4
