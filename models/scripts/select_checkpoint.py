@@ -4,7 +4,9 @@
         --trials 20 --out models/X.onnx [--candidates step_8000.pt best.pt ...]
 
 Each candidate checkpoint of the run (default: every kept ``step_N.pt``, ``best.pt`` and
-``last.pt``) is exported to ONNX (RUN/onnx/), run by ``hil_sim eval`` in lockstep on the
+``last.pt``) is exported to ONNX (RUN/onnx/); a candidate that is already an ``.onnx`` file (say
+the model the run was warm-started from, so that it only gets replaced when the validation split
+says the new one is better) is taken as it is. Each is run by ``hil_sim eval`` in lockstep on the
 *validation* split (never the test split, which is kept for the reported table), and scored by
 its task success: place, then pick, then reach for pick-and-place; push, then reach for pushing.
 The winner's ONNX is copied to --out and the scores are written to RUN/selection.json.
@@ -64,17 +66,20 @@ def main() -> None:
 
     results, seen = [], set()
     for ck in candidates(a.run, a.candidates):
-        ck_step = torch.load(ck, map_location="cpu", weights_only=False).get("step")
-        if ck_step in seen:  # best.pt / last.pt are often a kept step_N.pt again
-            continue
-        seen.add(ck_step)
         name = os.path.splitext(os.path.basename(ck))[0]
-        onnx = os.path.join(onnx_dir, f"{name}.onnx")
-        done = subprocess.run([sys.executable, "-m", "geeco_models.export", "--ckpt", ck,
-                               "--out", onnx], cwd=os.path.join(ROOT, "models"),
-                              capture_output=True, text=True)
-        if done.returncode != 0:
-            sys.exit(f"select_checkpoint: exporting {ck} failed:\n{done.stderr[-2000:]}")
+        if ck.endswith(".onnx"):
+            onnx = ck
+        else:
+            ck_step = torch.load(ck, map_location="cpu", weights_only=False).get("step")
+            if ck_step in seen:  # best.pt / last.pt are often a kept step_N.pt again
+                continue
+            seen.add(ck_step)
+            onnx = os.path.join(onnx_dir, f"{name}.onnx")
+            done = subprocess.run([sys.executable, "-m", "geeco_models.export", "--ckpt", ck,
+                                   "--out", onnx], cwd=os.path.join(ROOT, "models"),
+                                  capture_output=True, text=True)
+            if done.returncode != 0:
+                sys.exit(f"select_checkpoint: exporting {ck} failed:\n{done.stderr[-2000:]}")
         report = os.path.join(a.run, "onnx", f"{name}.val.json")
         subprocess.run([hil_sim, "eval", "--model", onnx, "--scenario", a.scenario,
                         "--trials", str(a.trials), "--mode", "lockstep", "--split", "val",
