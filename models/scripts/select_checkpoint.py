@@ -30,7 +30,9 @@ ORDER = {"pick": ("place", "pick", "reach"), "push": ("push", "reach")}
 
 def candidates(run: str, names: list[str] | None) -> list[str]:
     if names:
-        paths = [n if os.path.isabs(n) else os.path.join(run, n) for n in names]
+        # a name is looked up in the run folder first, else taken as a path (e.g. a base .onnx)
+        paths = [os.path.join(run, n) if os.path.exists(os.path.join(run, n)) else os.path.abspath(n)
+                 for n in names]
     else:
         steps = sorted(glob.glob(os.path.join(run, "step_*.pt")),
                        key=lambda p: int(re.findall(r"\d+", os.path.basename(p))[0]))
