@@ -130,14 +130,20 @@ def export_onnx(net: GeecoNet, path: str, meta: dict, verify: bool = True, tol: 
     onnx.save(model, path)
     if not verify:
         return None
+    diff = max_diff_to_file(net, path)
+    if diff > tol:
+        raise RuntimeError(f"{path}: onnxruntime differs from PyTorch by {diff:.3g} > {tol}")
+    return diff
+
+
+def max_diff_to_file(net: GeecoNet, path: str) -> float:
+    """Max abs difference between PyTorch and onnxruntime on two random input sets (one with a
+    zero LSTM state, as at the start of a task)."""
     diff = 0.0
     for seed, zero in ((2, False), (3, True)):
         xs = random_inputs(net, seed=seed, zero_state=zero)
-        ref = torch_step(net, xs)
-        got = ort_step(path, net, xs)
-        diff = max(diff, max(float(np.abs(a - b).max()) for a, b in zip(ref, got)))
-    if diff > tol:
-        raise RuntimeError(f"{path}: onnxruntime differs from PyTorch by {diff:.3g} > {tol}")
+        diff = max(diff, max(float(np.abs(a - b).max())
+                             for a, b in zip(torch_step(net, xs), ort_step(path, net, xs))))
     return diff
 
 
@@ -217,12 +223,7 @@ def load_onnx(path: str, tol: float = 1e-4):
         net.load_state_dict(state, strict=True)
     except RuntimeError as e:
         raise ValueError(f"{path}: weights do not fit {cfg.variant} at {cfg.res} px ({e})") from e
-    net.eval()
-    diff = 0.0
-    for seed, zero in ((2, False), (3, True)):
-        xs = random_inputs(net, seed=seed, zero_state=zero)
-        diff = max(diff, max(float(np.abs(a - b).max())
-                             for a, b in zip(torch_step(net, xs), ort_step(path, net, xs))))
+    diff = max_diff_to_file(net.eval(), path)
     if diff > tol:
         raise ValueError(f"{path}: the rebuilt network differs from the file by {diff:.3g} > {tol}")
     return net, meta
