@@ -27,12 +27,11 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from .nets import FILTERS, GeecoNet, build
+from .nets import FILTERS, GeecoNet, NetConfig, build
 
 log = logging.getLogger("geeco_models.export")
 
 OPSET = 17
-FIRST_FILTERS = FILTERS[0]
 OUTPUT_NAMES = ("dee", "grip_logits", "aux_ee", "aux_obj", "h_out", "c_out")
 
 
@@ -186,8 +185,6 @@ def load_onnx(path: str, tol: float = 1e-4):
     import onnx
     from onnx import numpy_helper
 
-    from .nets import NetConfig
-
     try:
         model = onnx.load(path)
     except Exception as e:  # noqa: BLE001 - onnx raises several types for a bad file
@@ -214,7 +211,7 @@ def load_onnx(path: str, tol: float = 1e-4):
     except KeyError as e:
         raise ValueError(f"{path}: no initialiser {e}; expected a geeco_models export") from e
     cfg = NetConfig(variant=meta["geeco.variant"], res=int(meta["geeco.res"]),
-                    k=int(meta["geeco.k"]), width=first.shape[0] / FIRST_FILTERS, hidden=hidden,
+                    k=int(meta["geeco.k"]), width=first.shape[0] / FILTERS[0], hidden=hidden,
                     aux_centre=tuple(float(x) for x in weights["net.aux_centre"]),
                     aux_scale=float(weights["net.aux_scale"]))
     net = build(cfg)

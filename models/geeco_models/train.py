@@ -143,7 +143,8 @@ class Dist:
             dist.destroy_process_group()
 
 
-STRUCTURE_KEYS = ("variant", "res", "width", "hidden", "k", "aux_scale")
+STRUCTURE_KEYS = ("variant", "res", "width", "hidden", "k")
+AUX_KEYS = ("aux_centre", "aux_scale")
 
 
 def warm_start_weights(path: str, net_cfg: NetConfig) -> dict:
@@ -165,12 +166,12 @@ def warm_start_weights(path: str, net_cfg: NetConfig) -> dict:
         init = {"model": ck["model"], "step": ck.get("step"),
                 "dataset": (ck.get("config") or {}).get("dataset")}
     ours = net_cfg.to_dict()
-    same_aux = (np.allclose(theirs.get("aux_centre", ()), ours["aux_centre"], atol=1e-6)
-                and math.isclose(theirs.get("aux_scale", 0.0), ours["aux_scale"], rel_tol=1e-6))
+    # the aux frame to float32 precision: an .onnx stores it as float32
+    same_aux = all(np.allclose(theirs.get(k, np.nan), ours[k], atol=1e-6) for k in AUX_KEYS)
     if any(theirs.get(k) != ours[k] for k in STRUCTURE_KEYS) or not same_aux:
-        raise SystemExit(f"--init-from {path}: its network "
-                         f"{ {k: theirs.get(k) for k in STRUCTURE_KEYS} } differs from this run's "
-                         f"{ {k: ours[k] for k in STRUCTURE_KEYS} }")
+        keys = STRUCTURE_KEYS + AUX_KEYS
+        raise SystemExit(f"--init-from {path}: its network {({k: theirs.get(k) for k in keys})} "
+                         f"differs from this run's {({k: ours[k] for k in keys})}")
     return init
 
 
