@@ -28,9 +28,12 @@ ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 ORDER = {"pick": ("place", "pick", "reach"), "push": ("push", "reach")}
 
 
-def candidates(run: str, names: list[str] | None) -> list[str]:
+def candidates(run: str, names: list[str] | None) -> list[tuple[str, str]]:
+    """(path, name) of each candidate. A name is looked up in the run folder first, else taken as
+    a path (the base .onnx, or a checkpoint of a sibling run resumed from the same one). A file
+    outside the run folder is named after its folder too, so that a sibling's ``step_24000.pt``
+    does not overwrite this run's export or report."""
     if names:
-        # a name is looked up in the run folder first, else taken as a path (e.g. a base .onnx)
         paths = [os.path.join(run, n) if os.path.exists(os.path.join(run, n)) else os.path.abspath(n)
                  for n in names]
     else:
@@ -40,7 +43,14 @@ def candidates(run: str, names: list[str] | None) -> list[str]:
     missing = [p for p in paths if not os.path.exists(p)]
     if missing:
         sys.exit(f"select_checkpoint: no such checkpoint: {', '.join(missing)}")
-    return paths
+    out = []
+    for path in paths:
+        name = os.path.splitext(os.path.basename(path))[0]
+        folder = os.path.dirname(path)
+        if os.path.abspath(folder) != os.path.abspath(run):
+            name = f"{os.path.basename(folder)}.{name}"
+        out.append((path, name))
+    return out
 
 
 def score(report: dict, skill: str) -> tuple:
@@ -67,15 +77,15 @@ def main() -> None:
     import torch
 
     results, seen = [], set()
-    for ck in candidates(a.run, a.candidates):
-        name = os.path.splitext(os.path.basename(ck))[0]
+    for ck, name in candidates(a.run, a.candidates):
         if ck.endswith(".onnx"):
             onnx = ck
         else:
             ck_step = torch.load(ck, map_location="cpu", weights_only=False).get("step")
-            if ck_step in seen:  # best.pt / last.pt are often a kept step_N.pt again
+            key = (os.path.dirname(ck), ck_step)
+            if key in seen:  # best.pt / last.pt are often a kept step_N.pt of their run again
                 continue
-            seen.add(ck_step)
+            seen.add(key)
             onnx = os.path.join(onnx_dir, f"{name}.onnx")
             done = subprocess.run([sys.executable, "-m", "geeco_models.export", "--ckpt", ck,
                                    "--out", onnx], cwd=os.path.join(ROOT, "models"),
