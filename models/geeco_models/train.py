@@ -15,7 +15,8 @@ robot; the total with lambda is logged too) is kept as ``best.pt``. That is sele
 validation loss only; the shipped models are chosen in closed loop among the kept snapshots by
 ``models/scripts/select_checkpoint.py`` (hil_sim eval on the validation split), as in the paper.
 The learning rate is constant unless ``--lr-decay-from S`` asks for a linear decay from ``--lr``
-at step S to ``--lr-final`` at ``--steps`` (a run can switch it on when resumed).
+at step S to ``--lr-final`` at ``--steps``. A resumed run may change --steps and the decay
+(config.json keeps the earlier schedules under ``earlier_schedules``).
 
 RUN_DIR holds: config.json (the run's configuration), last.pt (+ streams_r<rank>.pt, for
 --resume), best.pt, metrics.jsonl, summary.json. Ctrl-C / SIGTERM write last.pt before exiting.
@@ -44,6 +45,7 @@ log = logging.getLogger("geeco_models.train")
 
 COMPAT_KEYS = ("variant", "res", "width", "hidden", "k", "lam", "batch", "seq_len", "lr", "seed",
                "clip_dee")
+SCHEDULE_KEYS = ("steps", "lr_decay_from", "lr_final")  # what a resume may change
 
 
 def git_commit() -> str:
@@ -265,6 +267,7 @@ def main(argv=None):
     best_path = os.path.join(args.out, "best.pt")
     streams_path = os.path.join(args.out, f"streams_r{dist_.rank}.pt")
     resume = args.resume and os.path.exists(last_path)
+    ck = torch.load(last_path, map_location=dev, weights_only=False) if resume else None
     if args.resume and not resume and dist_.main:
         log.info("--resume: no %s yet, starting fresh", last_path)
 
@@ -307,6 +310,12 @@ def main(argv=None):
         if bad:
             raise SystemExit(f"--resume: {', '.join(bad)} differ from {cfg_path}; use a new --out")
         run_cfg["resumed_from_steps"] = old.get("steps")
+        # a resume may change the schedule (more steps, another decay): keep the earlier ones
+        history = list(old.get("earlier_schedules", []))
+        if any(old.get(k) != run_cfg.get(k) for k in SCHEDULE_KEYS):
+            history.append({**{k: old.get(k) for k in SCHEDULE_KEYS}, "until_step": ck["step"]})
+        if history:
+            run_cfg["earlier_schedules"] = history
         for k in ("init_from_step", "init_from_dataset"):  # the warm start stays on record
             if k in old:
                 run_cfg[k] = old[k]
@@ -326,7 +335,6 @@ def main(argv=None):
     best = math.inf
     wall_before = 0.0
     if resume:
-        ck = torch.load(last_path, map_location=dev, weights_only=False)
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["opt"])
         step = ck["step"]

@@ -17,6 +17,8 @@ import re
 
 import onnx
 
+from geeco_models.train import lr_at
+
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 
@@ -33,11 +35,25 @@ def noise_text(cfg: dict) -> str:
             "(labels clean)")
 
 
+def schedule_text(s: dict, lr: float) -> str:
+    if s.get("lr_decay_from") is None:
+        return f"{lr}"
+    return f"{lr} to step {s['lr_decay_from']}, then linear to {s.get('lr_final')} at step {s.get('steps')}"
+
+
 def lr_text(cfg: dict) -> str:
-    if cfg.get("lr_decay_from") is None:
-        return f"{cfg.get('lr')}"
-    return (f"{cfg.get('lr')} to step {cfg['lr_decay_from']}, then linear to {cfg.get('lr_final')} "
-            f"at step {cfg.get('steps')}")
+    """The run's schedule, with the earlier ones it was resumed from (train.py keeps them)."""
+    parts, start = [], 0
+    for s in cfg.get("earlier_schedules", []) + [cfg]:
+        if start and s.get("lr_decay_from") is not None and start >= s["lr_decay_from"]:
+            at = lr_at(start, cfg["lr"], s["steps"], s["lr_decay_from"], s["lr_final"])
+            parts.append(f"from step {start} (resumed): linear from {at:.2g} to {s['lr_final']} "
+                         f"at step {s['steps']}")
+        else:
+            text = schedule_text(s, cfg.get("lr"))
+            parts.append(text if start == 0 else f"from step {start} (resumed): {text}")
+        start = s.get("until_step")
+    return "; ".join(parts)
 
 
 def card_wall_s(card: str) -> float:
@@ -53,6 +69,14 @@ def card_wall_s(card: str) -> float:
 
 def pct(m: dict) -> str:
     return f"{100 * m['rate']:.1f} ± {100 * m['half_width']:.1f}"
+
+
+def candidate_name(path: str, run: str) -> str:
+    """A checkpoint of the run by its file name; one from elsewhere (a sibling run, the base
+    .onnx) by its path from the repository root."""
+    if os.path.dirname(os.path.abspath(path)) == os.path.abspath(run):
+        return os.path.basename(path)
+    return os.path.relpath(path, ROOT)
 
 
 def main() -> None:
@@ -131,8 +155,8 @@ def main() -> None:
             "| --- | --- | " + " | ".join("---" for _ in order) + " |",
         ]
         for c in sel["candidates"]:
-            mark = " (selected)" if c["step"] == sel["selected"]["step"] else ""
-            lines.append(f"| {os.path.basename(c['checkpoint'])}{mark} | {c['step']} | "
+            mark = " (selected)" if c["checkpoint"] == sel["selected"]["checkpoint"] else ""
+            lines.append(f"| {candidate_name(c['checkpoint'], a.run)}{mark} | {c['step']} | "
                          + " | ".join(f"{100 * c[m]:.0f} %" for m in order) + " |")
     else:
         lines.append(f"{cfg.get('selection')}.")

@@ -48,7 +48,22 @@ def test_resume_continues_exactly(dataset_dir, tmp_path):
     assert wa["step"] == wb["step"] == 12
     for k in wa["model"]:
         assert torch.allclose(wa["model"][k], wb["model"][k], atol=1e-6), k
-    assert json.load(open(b / "config.json"))["resumed_from_steps"] == 6
+    cfg = json.load(open(b / "config.json"))
+    assert cfg["resumed_from_steps"] == 6
+    assert cfg["earlier_schedules"] == [
+        {"steps": 6, "lr_decay_from": None, "lr_final": None, "until_step": 6}]
+
+
+def test_resume_with_another_schedule_keeps_the_earlier_one(dataset_dir, tmp_path):
+    out = tmp_path / "s"
+    run(dataset_dir, out, 6, "--lr-decay-from", "2")
+    run(dataset_dir, out, 10, "--resume", "--lr-decay-from", "6", "--lr-final", "1e-6")
+    run(dataset_dir, out, 12, "--resume", "--lr-decay-from", "6", "--lr-final", "1e-6")
+    cfg = json.load(open(out / "config.json"))
+    assert (cfg["steps"], cfg["lr_decay_from"], cfg["lr_final"]) == (12, 6, 1e-6)
+    assert cfg["earlier_schedules"] == [
+        {"steps": 6, "lr_decay_from": 2, "lr_final": 1e-5, "until_step": 6},
+        {"steps": 10, "lr_decay_from": 6, "lr_final": 1e-6, "until_step": 10}]
 
 
 def test_resume_refuses_other_config(dataset_dir, tmp_path):
