@@ -286,6 +286,14 @@ fn parallel_shards_merge_into_one_report() {
         (2.into(), 1.into())
     );
     assert_eq!(s1["episodes"][1]["trial"], 2);
+    // A shard that ran all of its own trials is complete, and says nothing is missing.
+    for s in [&s1, &s2] {
+        assert_eq!(
+            (s["complete"].clone(), s["trials_requested"].clone()),
+            (Value::Bool(true), s["trials"].clone())
+        );
+    }
+    assert!(!stderr.contains("INCOMPLETE"), "{stderr}");
     assert!(dir.join("eval.shard-2-of-2.daemon.json").exists());
     assert!(stderr.contains("[shard 2/2]"), "{stderr}");
     assert_nothing_left(&before);

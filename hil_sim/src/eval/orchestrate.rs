@@ -242,6 +242,7 @@ pub fn run_shard(
     drop(daemon);
     clean_shared_memory();
     let res = served.summary.res;
+    let requested = trials.len() as u32;
     let episodes = served
         .summary
         .episodes
@@ -254,7 +255,7 @@ pub fn run_shard(
             served,
         })
         .collect();
-    Ok(EvalReport::new(args, res, episodes, stats, failure))
+    Ok(EvalReport::new(args, requested, res, episodes, stats, failure))
 }
 
 /// The report file of shard `shard`: `out.json` -> `out.shard-1-of-4.json`.

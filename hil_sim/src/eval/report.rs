@@ -178,9 +178,11 @@ pub struct EvalReport {
 }
 
 impl EvalReport {
-    /// The report of `episodes` (any order) run with `args`.
+    /// The report of `episodes` (any order) run with `args`, out of `requested` trials (a
+    /// shard's own share, or all of them).
     pub fn new(
         args: &EvalArgs,
+        requested: u32,
         res: usize,
         mut episodes: Vec<EvalEpisode>,
         daemon: Option<DaemonStats>,
@@ -207,7 +209,7 @@ impl EvalReport {
             scenario: args.scenario.name().into(),
             model: daemon.as_ref().map(|d| d.model.clone()),
             trials: tally.trials,
-            trials_requested: args.trials,
+            trials_requested: requested,
             mode: args.mode,
             split: args.split,
             seed: args.seed,
@@ -224,7 +226,7 @@ impl EvalReport {
             missing_commands: sum(|e| e.missing),
             rejected_commands: sum(|e| e.rejected),
             stopped_steps: sum(|e| e.stopped_steps),
-            complete: failure.is_none() && tally.trials == args.trials,
+            complete: failure.is_none() && tally.trials == requested,
             failure,
             latency_histogram: daemon.map(|d| d.latency_histogram).unwrap_or_default(),
             episodes,
@@ -251,7 +253,7 @@ impl EvalReport {
         failures.extend(parts.iter().filter_map(|p| p.failure.clone()));
         let episodes = parts.into_iter().flat_map(|p| p.episodes).collect();
         let failure = (!failures.is_empty()).then(|| failures.join("; "));
-        Self::new(args, res, episodes, DaemonStats::merge(&stats), failure)
+        Self::new(args, args.trials, res, episodes, DaemonStats::merge(&stats), failure)
     }
 
     /// The table in the paper's form (rates in %, +- half the 95 % interval), then the latency
