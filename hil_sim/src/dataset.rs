@@ -148,8 +148,14 @@ impl Meta {
     /// "scenario S, R px, T steps, seed X, noise N": what must match to resume into a folder.
     pub fn identity(&self) -> String {
         format!(
-            "scenario {}, {} px, {} steps, seed {}, noise sigma {} rate {}",
-            self.scenario, self.res, self.steps, self.seed, self.noise.sigma, self.noise.rate
+            "scenario {}, {} px, {} steps, seed {}, noise sigma {} rate {} contact sigma {}",
+            self.scenario,
+            self.res,
+            self.steps,
+            self.seed,
+            self.noise.sigma,
+            self.noise.rate,
+            self.noise.contact_sigma
         )
     }
 

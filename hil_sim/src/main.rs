@@ -72,9 +72,15 @@ enum Command {
         /// noise injection, so the data shows recoveries). 0 = none.
         #[arg(long, default_value_t = 0.0)]
         noise: f64,
-        /// Probability per free-space step that --noise is applied.
+        /// Probability per step that the noise is applied.
         #[arg(long, default_value_t = 0.3)]
         noise_rate: f64,
+        /// The same perturbation, with this SIGMA, in the phases outside free space (lining
+        /// up, pushing, grasping), so the data also shows recoveries where precision decides
+        /// success; failed attempts are retried as always, so kept episodes still succeed.
+        /// 0 = none.
+        #[arg(long, default_value_t = 0.0)]
+        contact_noise: f64,
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
@@ -260,6 +266,7 @@ fn run(cli: Cli) -> Result<bool> {
             out,
             noise,
             noise_rate,
+            contact_noise,
             quiet,
         } => {
             let cfg = RecordConfig {
@@ -268,7 +275,7 @@ fn run(cli: Cli) -> Result<bool> {
                 res,
                 steps,
                 seed,
-                noise: ActionNoise::new(noise, noise_rate)?,
+                noise: ActionNoise::new(noise, noise_rate)?.with_contact(contact_noise)?,
                 out,
                 progress: !quiet,
             };

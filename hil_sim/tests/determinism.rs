@@ -115,6 +115,38 @@ fn execution_noise_is_seeded_moves_the_arm_and_keeps_labels_clean() {
 }
 
 #[test]
+fn contact_noise_perturbs_the_contact_phases_and_leaves_transit_noise_as_it_was() {
+    let transit = ActionNoise::new(0.5, 0.3).unwrap();
+    let zero_contact = transit.with_contact(0.0).unwrap();
+    assert_eq!(
+        expert_run(3, transit).0,
+        expert_run(3, zero_contact).0,
+        "no contact noise: the same draws as before it existed"
+    );
+    // Contact noise alone: the free-space moves run clean, so the path only departs from the
+    // clean one once the expert lines up or grasps, and its labels stay clean commands.
+    let contact = ActionNoise::new(0.0, 0.3)
+        .unwrap()
+        .with_contact(0.2)
+        .unwrap();
+    assert!(!contact.is_none());
+    let (clean, clean_labels, _) = expert_run(3, ActionNoise::NONE);
+    let (a, a_labels, _) = expert_run(3, contact);
+    assert_eq!(a, expert_run(3, contact).0, "seeded");
+    assert_eq!(
+        clean[1], a[1],
+        "the first move is in transit and unperturbed"
+    );
+    assert_ne!(clean, a, "contact noise must perturb the path");
+    assert_eq!(clean_labels[0], a_labels[0]);
+    let err = transit.with_contact(2.5).unwrap_err().to_string();
+    assert!(
+        err.contains("contact sigma") && err.contains("2.5"),
+        "{err}"
+    );
+}
+
+#[test]
 fn bad_noise_settings_are_rejected_with_the_value() {
     for (sigma, rate) in [
         (-0.1, 0.3),

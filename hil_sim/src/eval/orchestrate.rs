@@ -255,7 +255,9 @@ pub fn run_shard(
             served,
         })
         .collect();
-    Ok(EvalReport::new(args, requested, res, episodes, stats, failure))
+    Ok(EvalReport::new(
+        args, requested, res, episodes, stats, failure,
+    ))
 }
 
 /// The report file of shard `shard`: `out.json` -> `out.shard-1-of-4.json`.

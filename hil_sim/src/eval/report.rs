@@ -253,7 +253,14 @@ impl EvalReport {
         failures.extend(parts.iter().filter_map(|p| p.failure.clone()));
         let episodes = parts.into_iter().flat_map(|p| p.episodes).collect();
         let failure = (!failures.is_empty()).then(|| failures.join("; "));
-        Self::new(args, args.trials, res, episodes, DaemonStats::merge(&stats), failure)
+        Self::new(
+            args,
+            args.trials,
+            res,
+            episodes,
+            DaemonStats::merge(&stats),
+            failure,
+        )
     }
 
     /// The table in the paper's form (rates in %, +- half the 95 % interval), then the latency
