@@ -92,8 +92,34 @@ def load_meta(root: str) -> dict:
     return meta
 
 
-def dataset_id(root: str, meta: dict | None = None) -> str:
-    """Short identifier of a dataset: folder name, scenario, res, episodes, hash of meta.json."""
+def as_roots(root) -> list[str]:
+    """One dataset folder or several, as a list."""
+    return [os.fspath(root)] if isinstance(root, (str, os.PathLike)) else [os.fspath(r) for r in root]
+
+
+def load_metas(roots) -> list[dict]:
+    """meta.json of each folder, checked to be recorded alike (scenario, resolution, episode
+    length), so that their episodes can train one network as one dataset."""
+    roots = as_roots(roots)
+    if not roots:
+        raise ValueError("no dataset folder given")
+    metas = [load_meta(r) for r in roots]
+    keys = ("scenario", "res", "steps")
+    for r, m in zip(roots[1:], metas[1:]):
+        if any(m.get(k) != metas[0].get(k) for k in keys):
+            raise ValueError(f"{r}/meta.json: {({k: m.get(k) for k in keys})} differs from "
+                             f"{roots[0]}/meta.json: {({k: metas[0].get(k) for k in keys})}; "
+                             "only folders recorded alike train together")
+    return metas
+
+
+def dataset_id(root, meta: dict | None = None) -> str:
+    """Short identifier of a dataset: folder name, scenario, res, episodes, hash of meta.json;
+    for several folders, their identifiers joined by '+'."""
+    roots = as_roots(root)
+    if len(roots) > 1:
+        return "+".join(dataset_id(r) for r in roots)
+    root = roots[0]
     meta = meta or load_meta(root)
     with open(os.path.join(root, "meta.json"), "rb") as f:
         h = hashlib.sha256(f.read()).hexdigest()[:12]
@@ -158,36 +184,40 @@ def available_memory() -> int:
 
 
 class DemoDataset:
-    """All verified episodes of one split, flat arrays + precomputed dynamic images."""
+    """All verified episodes of one split, flat arrays + precomputed dynamic images. ``root`` is
+    one dataset folder or a list of folders recorded alike (``load_metas``), read in order."""
 
-    def __init__(self, root: str, split: str | None = "train", variant: str = "geeco-f",
+    def __init__(self, root, split: str | None = "train", variant: str = "geeco-f",
                  k: int = dynimg.K_DEFAULT, precompute="auto", mem_fraction: float = 0.35,
                  max_episodes: int | None = None, clip_dee: bool = True,
                  aux_centre=AUX_CENTRE, aux_scale: float = AUX_SCALE):
-        self.root = root
-        self.meta = load_meta(root)
+        roots = as_roots(root)
+        metas = load_metas(roots)
+        self.root = "+".join(roots)
+        self.meta = metas[0]
         self.res = int(self.meta["res"])
         self.k = k
         self.variant = variant
         self.split = split
         self.skipped: list[tuple[int, str]] = []
-        entries = [e for e in self.meta["episodes"] if split is None or e.get("split") == split]
+        entries = [(r, e) for r, m in zip(roots, metas) for e in m["episodes"]
+                   if split is None or e.get("split") == split]
         if max_episodes is not None:
             entries = entries[:max_episodes]
         steps = self.meta.get("steps")
         t0 = time.perf_counter()
         eps = []
         self.entries = []
-        for e in entries:
+        for r, e in entries:
             try:
-                eps.append(read_episode(root, e, self.res, steps))
+                eps.append(read_episode(r, e, self.res, steps))
                 self.entries.append(e)
             except CorruptEpisode as err:
                 log.warning("skipping episode %s: %s", e.get("index"), err)
                 self.skipped.append((e.get("index"), str(err)))
         self.read_s = time.perf_counter() - t0
         if not eps:
-            raise ValueError(f"{root}: no readable episode in split {split!r} "
+            raise ValueError(f"{self.root}: no readable episode in split {split!r} "
                              f"({len(self.skipped)} skipped)")
         lens = np.array([x["rgb"].shape[0] for x in eps], dtype=np.int64)
         self.lens = lens
@@ -238,7 +268,7 @@ class DemoDataset:
                     self.diff[a:b] = dynimg.episode_diff_np(f)
         self.precompute_s = time.perf_counter() - t1
         log.info("%s/%s: %d episodes (%d skipped), %d windows, read %.2fs, dynimg %.2fs (%s)",
-                 root, split, len(eps), len(self.skipped), self.n_steps, self.read_s,
+                 self.root, split, len(eps), len(self.skipped), self.n_steps, self.read_s,
                  self.precompute_s, "precomputed" if self.precomputed else "on the fly")
 
     # ------------------------------------------------------------------------------------------

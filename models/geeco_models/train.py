@@ -62,7 +62,9 @@ def git_commit() -> str:
 def parse_args(argv=None):
     p = argparse.ArgumentParser(prog="python -m geeco_models.train", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", required=True, help="dataset folder (meta.json + episodes/)")
+    p.add_argument("--data", required=True, nargs="+", metavar="DIR",
+                   help="dataset folder (meta.json + episodes/); several folders recorded alike "
+                        "(scenario, res, episode length) train as one dataset")
     p.add_argument("--variant", default="geeco-f", choices=VARIANTS)
     p.add_argument("--res", type=int, default=64, help="must equal the dataset's res")
     p.add_argument("--lambda", dest="lam", type=float, default=1.0, help="aux loss weight")
@@ -177,6 +179,13 @@ def warm_start_weights(path: str, net_cfg: NetConfig) -> dict:
     return init
 
 
+def data_paths(data: list[str]) -> str | list[str]:
+    """The --data folders as absolute paths: one as a string (as configs have always held it),
+    several as a list."""
+    paths = [os.path.abspath(d) for d in data]
+    return paths[0] if len(paths) == 1 else paths
+
+
 def lr_at(step: int, base: float, total: int, decay_from: int | None, final: float) -> float:
     """The learning rate for gradient step ``step`` (0-based): ``base`` until ``decay_from``,
     then a straight line to ``final`` at ``total``."""
@@ -271,9 +280,12 @@ def main(argv=None):
     if args.resume and not resume and dist_.main:
         log.info("--resume: no %s yet, starting fresh", last_path)
 
-    meta = D.load_meta(args.data)
+    try:
+        meta = D.load_metas(args.data)[0]
+    except ValueError as e:
+        raise SystemExit(f"--data: {e}") from e
     if int(meta["res"]) != args.res:
-        raise SystemExit(f"--res {args.res} but the dataset {args.data} is recorded at {meta['res']} px")
+        raise SystemExit(f"--res {args.res} but the dataset {args.data[0]} is recorded at {meta['res']} px")
     precompute = {"auto": "auto", "yes": True, "no": False}[args.precompute]
     ds = D.DemoDataset(args.data, "train", args.variant, precompute=precompute,
                        max_episodes=args.max_train_episodes, clip_dee=args.clip_dee)
@@ -292,7 +304,7 @@ def main(argv=None):
         "lr": args.lr, "seed": args.seed, "clip_dee": args.clip_dee, "steps": args.steps,
         "lr_decay_from": args.lr_decay_from,
         "lr_final": args.lr_final if args.lr_decay_from is not None else None,
-        "data": os.path.abspath(args.data), "dataset": D.dataset_id(args.data, meta),
+        "data": data_paths(args.data), "dataset": D.dataset_id(args.data),
         "scenario": meta.get("scenario"), "train_episodes": ds.n_episodes,
         "train_windows": len(ds), "val_episodes": vds.n_episodes if vds else 0,
         "skipped_episodes": [list(x) for x in ds.skipped + (vds.skipped if vds else [])],

@@ -28,11 +28,22 @@ def _json(path: str) -> dict:
 
 
 def noise_text(cfg: dict) -> str:
-    noise = _json(os.path.join(cfg.get("data", ""), "meta.json")).get("noise") or {}
-    if not noise.get("sigma") or not noise.get("rate"):
+    """How the run's dataset folders were recorded: execution noise, per folder when several."""
+    data = cfg.get("data", "")
+    parts = []
+    for root in [data] if isinstance(data, str) else data:
+        noise = _json(os.path.join(root, "meta.json")).get("noise") or {}
+        if not noise.get("rate") or not (noise.get("sigma") or noise.get("contact_sigma")):
+            text = "without execution noise"
+        else:
+            text = f"with execution noise sigma {noise.get('sigma', 0)} in free space"
+            if noise.get("contact_sigma"):
+                text += f" and {noise['contact_sigma']} in the contact phases"
+            text += f" at rate {noise['rate']}"
+        parts.append(text if isinstance(data, str) else f"`{os.path.basename(root)}` {text}")
+    if parts == ["without execution noise"]:
         return ""
-    return (f" recorded with execution noise sigma {noise['sigma']} at rate {noise['rate']} "
-            "(labels clean)")
+    return f" recorded {', '.join(parts)} (labels clean)"
 
 
 def schedule_text(s: dict, lr: float) -> str:

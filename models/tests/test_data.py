@@ -128,3 +128,26 @@ def test_loader_throughput(dataset_dir):
     ds = D.DemoDataset(dataset_dir, "train")
     wps = D.measure_loader(ds, 32, 1, n_batches=10)
     assert wps > 500  # far above what the network consumes
+
+
+def test_several_folders_read_as_one_dataset_in_order(dataset_dir, tmp_path):
+    other = str(tmp_path / "other")
+    from geeco_models import synth
+    synth.write_dataset(other, n_episodes=8, res=16, steps=20, seed=5)
+    one, two = D.DemoDataset(dataset_dir, "train"), D.DemoDataset(other, "train")
+    both = D.DemoDataset([dataset_dir, other], "train")
+    assert both.n_episodes == one.n_episodes + two.n_episodes
+    assert len(both.skipped) == len(one.skipped)  # the fixture's corrupt episodes, once
+    assert np.array_equal(both.frames, np.concatenate([one.frames, two.frames]))
+    # the target of a window of the second folder is that episode's own last frame
+    e = one.n_episodes
+    assert np.array_equal(both.window(e, 3)["target"], two.window(0, 3)["target"])
+    assert D.dataset_id([dataset_dir, other]) == f"{D.dataset_id(dataset_dir)}+{D.dataset_id(other)}"
+
+
+def test_folders_recorded_differently_do_not_train_together(dataset_dir, tmp_path):
+    other = str(tmp_path / "r32")
+    from geeco_models import synth
+    synth.write_dataset(other, n_episodes=4, res=32, steps=20, seed=5)
+    with pytest.raises(ValueError, match=r"r32/meta.json: .*'res': 32.* differs from .*recorded alike"):
+        D.DemoDataset([dataset_dir, other], "train")

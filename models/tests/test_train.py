@@ -157,3 +157,18 @@ def test_resume_switches_on_lr_decay(dataset_dir, tmp_path):
         assert "--lr-decay-from 4" in str(e)
     else:
         raise AssertionError("a decay that starts at --steps must be refused")
+
+
+def test_two_data_folders_train_one_run_and_are_both_recorded(dataset_dir, tmp_path):
+    from geeco_models import synth
+    other = str(tmp_path / "other")
+    synth.write_dataset(other, n_episodes=8, res=16, steps=20, seed=5)
+    out = tmp_path / "run"
+    argv = ["--data", dataset_dir, other, "--variant", "geeco-f", "--lambda", "1", "--steps", "2",
+            "--out", str(out), *TINY]
+    assert train.main(argv) == 0
+    cfg = json.load(open(out / "config.json"))
+    from geeco_models.data import DemoDataset
+    assert cfg["train_episodes"] == 8 + DemoDataset(other, "train").n_episodes
+    assert cfg["data"] == [os.path.abspath(dataset_dir), os.path.abspath(other)]
+    assert "+" in cfg["dataset"]
