@@ -158,3 +158,16 @@ fn noisy_recordings_say_so_and_refuse_to_resume_without_noise() {
     assert!(err.contains("noise sigma 0.5 rate 0.3"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn contact_noise_is_part_of_what_a_resume_must_match_and_old_files_read_as_none() {
+    let transit = hil_sim::episode::ActionNoise::new(0.5, 0.3).unwrap();
+    let contact = transit.with_contact(0.15).unwrap();
+    let meta = |noise| Meta::new("goal2cube2-push", 64, 100, 7, noise);
+    assert_ne!(meta(transit).identity(), meta(contact).identity());
+    assert!(meta(contact).identity().contains("contact sigma 0.15"));
+    // a meta.json written before contact noise existed has no contact_sigma: none
+    let old = r#"{"sigma": 0.5, "rate": 0.3}"#;
+    let parsed: hil_sim::episode::ActionNoise = serde_json::from_str(old).unwrap();
+    assert_eq!(parsed, transit);
+}

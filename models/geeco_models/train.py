@@ -44,7 +44,7 @@ from .nets import VARIANTS, NetConfig, build, count_params, loss_fn
 log = logging.getLogger("geeco_models.train")
 
 COMPAT_KEYS = ("variant", "res", "width", "hidden", "k", "lam", "batch", "seq_len", "lr", "seed",
-               "clip_dee")
+               "clip_dee", "dataset")  # the saved data streams index this dataset's episodes
 SCHEDULE_KEYS = ("steps", "lr_decay_from", "lr_final")  # what a resume may change
 
 

@@ -172,3 +172,19 @@ def test_two_data_folders_train_one_run_and_are_both_recorded(dataset_dir, tmp_p
     assert cfg["train_episodes"] == 8 + DemoDataset(other, "train").n_episodes
     assert cfg["data"] == [os.path.abspath(dataset_dir), os.path.abspath(other)]
     assert "+" in cfg["dataset"]
+
+
+def test_resume_refuses_another_dataset(dataset_dir, tmp_path):
+    from geeco_models import synth
+    other = str(tmp_path / "other")
+    synth.write_dataset(other, n_episodes=8, res=16, steps=20, seed=5)
+    out = tmp_path / "run"
+    run(dataset_dir, out, 2)
+    argv = ["--data", dataset_dir, other, "--variant", "geeco-f", "--lambda", "1", "--steps", "4",
+            "--out", str(out), *TINY, "--resume"]
+    try:
+        train.main(argv)
+    except SystemExit as e:
+        assert "dataset" in str(e)
+    else:
+        raise AssertionError("resume with other data folders must fail")
