@@ -89,10 +89,6 @@ impl<const K: usize> FrameRing<K> {
         &self.frames[s * n..(s + 1) * n]
     }
 
-    pub fn newest(&self) -> &[f32] {
-        self.frame(K - 1)
-    }
-
     pub fn joints(&self, i: usize) -> &[f32; N_JOINTS] {
         &self.joints[self.slot(i)]
     }

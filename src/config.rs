@@ -78,7 +78,7 @@ pub struct ModelConfig {
     /// How tract runs it: `f32` (tract's kernels, the default), `amx-bf16x3` (convolutions on
     /// AMX tiles, near-f32 accuracy) or `amx-bf16` (fastest, lossy); see `docs/perf.md`.
     #[serde(default)]
-    pub engine: crate::policy::EngineOptions,
+    pub engine: crate::engine::Engine,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -112,6 +112,19 @@ impl Default for TelemetryConfig {
             report: PathBuf::from("geeco_latency.json"),
         }
     }
+}
+
+/// Largest telemetry queue: 64 Ki events (a few MB), far more than a logger thread ever lags.
+pub const MAX_TELEMETRY_QUEUE: usize = 1 << 16;
+
+/// Whether this process may create files in `dir`.
+fn writable(dir: &Path) -> bool {
+    use std::os::unix::ffi::OsStrExt;
+    let Ok(c) = std::ffi::CString::new(dir.as_os_str().as_bytes()) else {
+        return false;
+    };
+    // SAFETY: a valid NUL-terminated path; access only reads it.
+    unsafe { libc::access(c.as_ptr(), libc::W_OK | libc::X_OK) == 0 }
 }
 
 /// The whole daemon configuration.
@@ -173,10 +186,13 @@ impl Config {
             reason,
         };
         let l = &self.control;
-        if !(l.period_ms.is_finite() && l.period_ms > 0.0) {
+        if !(1.0..=1000.0).contains(&l.period_ms) {
             return Err(bad(
                 "loop.period_ms",
-                format!("must be > 0, got {}", l.period_ms),
+                format!(
+                    "must be in [1, 1000] ms (1 kHz .. 1 Hz), got {}",
+                    l.period_ms
+                ),
             ));
         }
         if !(l.deadline_ms.is_finite() && l.deadline_ms > 0.0) {
@@ -194,10 +210,12 @@ impl Config {
                 ),
             ));
         }
-        if !(l.max_frame_age_ms.is_finite() && l.max_frame_age_ms > 0.0) {
+        // Below 1 ms even a fresh frame is stale after the bus and the poll; a frame a second
+        // old no longer shows the robot's present.
+        if !(1.0..=1000.0).contains(&l.max_frame_age_ms) {
             return Err(bad(
                 "loop.max_frame_age_ms",
-                format!("must be > 0, got {}", l.max_frame_age_ms),
+                format!("must be in [1, 1000] ms, got {}", l.max_frame_age_ms),
             ));
         }
         if l.poll_us == 0 || l.poll_us as f64 > l.period_ms * 1000.0 / 4.0 {
@@ -210,10 +228,14 @@ impl Config {
                 ),
             ));
         }
-        if !(l.heartbeat_ms.is_finite() && l.heartbeat_ms > 0.0) {
+        // The robot gives up on a controller silent for 3 s by default (hil_sim serve).
+        if !(10.0..=1000.0).contains(&l.heartbeat_ms) {
             return Err(bad(
                 "loop.heartbeat_ms",
-                format!("must be > 0, got {}", l.heartbeat_ms),
+                format!(
+                    "must be in [10, 1000] ms (the robot waits 3 s for a heartbeat), got {}",
+                    l.heartbeat_ms
+                ),
             ));
         }
         if !(0..=99).contains(&self.rt.priority) {
@@ -255,10 +277,30 @@ impl Config {
                 ),
             ));
         }
-        if self.telemetry.queue < 16 {
+        if !(16..=MAX_TELEMETRY_QUEUE).contains(&self.telemetry.queue) {
             return Err(bad(
                 "telemetry.queue",
-                format!("must be >= 16, got {}", self.telemetry.queue),
+                format!(
+                    "must be in 16..={MAX_TELEMETRY_QUEUE} events, got {}",
+                    self.telemetry.queue
+                ),
+            ));
+        }
+        // The report is written at shutdown; a folder that is missing or read-only would lose
+        // the whole run's figures then, so it is checked now.
+        let report = &self.telemetry.report;
+        let folder = match report.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p,
+            _ => Path::new("."),
+        };
+        if !folder.is_dir() || !writable(folder) {
+            return Err(bad(
+                "telemetry.report",
+                format!(
+                    "the folder {} of {} does not exist or is not writable",
+                    folder.display(),
+                    report.display()
+                ),
             ));
         }
         Ok(())

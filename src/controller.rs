@@ -22,6 +22,15 @@ pub struct FrameInfo {
     pub receive_ns: u64,
 }
 
+/// How an accepted task relates to the ones before it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TaskStart {
+    /// The robot's next task.
+    Next,
+    /// The first task of a restarted robot process (its sequence numbers began again).
+    RobotRestarted,
+}
+
 /// The per-task state and the buffers of one policy.
 pub struct Controller {
     policy: Policy,
@@ -35,6 +44,8 @@ pub struct Controller {
     episode: Option<u64>,
     frames_seq: SeqTracker,
     tasks_seq: SeqTracker,
+    /// Publish time of the last accepted task (0: none yet).
+    last_task_ns: u64,
 }
 
 impl Controller {
@@ -49,6 +60,7 @@ impl Controller {
             episode: None,
             frames_seq: SeqTracker::default(),
             tasks_seq: SeqTracker::default(),
+            last_task_ns: 0,
             policy,
         }
     }
@@ -57,7 +69,7 @@ impl Controller {
         &self.policy
     }
 
-    /// The policy itself, e.g. to profile a step on the prepared inputs (`geeco bench`).
+    /// The policy itself, e.g. to profile a step on the prepared inputs (the `geeco_bench` benchmark).
     pub fn policy_mut(&mut self) -> &mut Policy {
         &mut self.policy
     }
@@ -76,15 +88,34 @@ impl Controller {
     }
 
     /// Starts a task: checks it, converts the target image, clears the window and the LSTM.
-    pub fn start_task(&mut self, task: &Task) -> Result<(), Rejection> {
+    ///
+    /// A task for the episode already running is refused (it would reset the window and the
+    /// LSTM mid-episode). A restarted robot numbers its messages from 1 again: a task with
+    /// sequence number 1 published after the last accepted one starts a new robot session
+    /// ([`TaskStart::RobotRestarted`]); any other repeated or older number is refused.
+    pub fn start_task(&mut self, task: &Task) -> Result<TaskStart, Rejection> {
         task.validate(self.res)?;
-        self.tasks_seq.accept(task.header.seq)?;
+        if self.episode == Some(task.episode) {
+            return Err(Rejection::RunningEpisode {
+                episode: task.episode,
+            });
+        }
+        let start = match self.tasks_seq.accept(task.header.seq) {
+            Ok(()) => TaskStart::Next,
+            Err(_) if task.header.seq == 1 && task.header.publish_ns > self.last_task_ns => {
+                self.tasks_seq.reset();
+                self.tasks_seq.accept(1)?;
+                TaskStart::RobotRestarted
+            }
+            Err(e) => return Err(e),
+        };
+        self.last_task_ns = task.header.publish_ns;
         dynimg::rgb_to_chw(task.target_pixels(), self.res as usize, &mut self.target);
         self.ring.clear();
         self.policy.reset();
         self.frames_seq.reset();
         self.episode = Some(task.episode);
-        Ok(())
+        Ok(start)
     }
 
     /// Ends the active task (the robot reported the episode finished).
@@ -93,8 +124,16 @@ impl Controller {
     }
 
     /// Checks a frame and adds it to the window. A rejected frame changes nothing.
+    ///
+    /// A frame stamped after its own arrival (both stamps are this machine's CLOCK_MONOTONIC)
+    /// is refused: it would never count as stale and its latency could not be measured.
     pub fn accept(&mut self, obs: &Observation, receive_ns: u64) -> Result<FrameInfo, Rejection> {
         obs.validate(self.res)?;
+        if obs.capture_ns > receive_ns {
+            return Err(Rejection::FutureCapture {
+                ahead_ns: obs.capture_ns - receive_ns,
+            });
+        }
         let expected = self.episode.ok_or(Rejection::NoTask)?;
         if obs.episode != expected {
             return Err(Rejection::WrongEpisode {

@@ -14,7 +14,7 @@ use serde::Serialize;
 
 use crate::clock::mono_ns;
 use crate::config::{Config, OverrunPolicy};
-use crate::controller::{encode, stop_output, Controller, FrameInfo, STOP_FLAGS};
+use crate::controller::{encode, stop_output, Controller, FrameInfo, TaskStart, STOP_FLAGS};
 use crate::deadline::{DeadlineStats, Summary, TickTiming};
 use crate::ipc::{Bus, ControllerPorts, IpcError, ServiceNames};
 use crate::msg::{cmd_flags, controller_state, episode_state, Rejection};
@@ -167,11 +167,12 @@ impl Daemon {
     fn poll_once(&mut self) {
         while let Some(task) = self.ports.tasks.receive() {
             match self.ctl.start_task(&task) {
-                Ok(()) => {
+                Ok(start) => {
                     self.telemetry.push(Event::TaskStarted {
                         episode: task.episode,
                         scenario: task.scenario,
                         seed: task.seed,
+                        robot_restarted: start == TaskStart::RobotRestarted,
                     });
                     self.stats.episode_boundary();
                     self.counters.episodes += 1;

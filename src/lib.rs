@@ -1,28 +1,41 @@
 //! geeco: a real-time controller that runs a goal-conditioned visuomotor policy (GEECO) at 25 Hz.
 //!
-//! Data flow of one tick: `ipc` (frame in) -> `controller` (validate, `buffer`, `dynimg`,
-//! `policy`) -> `ipc` (command out), timed by `deadline`, reported through `telemetry`.
-//! `daemon` owns the loop; `config` and `rt` are its setup. See `ARCHITECTURE.md`.
+//! The crate has two layers:
+//!
+//! * **The message contract** (always built, no policy runtime): `msg` (message layouts and
+//!   validation), `ipc` (iceoryx2 services, QoS), `clock` (CLOCK_MONOTONIC), `shutdown`
+//!   (signals), `deadline` (latency histograms and their JSON summary). The simulator
+//!   (`hil_sim`) depends on this layer only: `geeco = { default-features = false }`.
+//! * **The controller** (feature `runtime`, on by default): `controller` (the tick without I/O:
+//!   `buffer`, `dynimg`, `policy`), `engine` (how tract prepares a model), `daemon` (setup, the
+//!   frame-driven loop, report), `config`, `rt`, `telemetry`.
+//!
+//! Data flow of one tick: `ipc` (frame in) -> `controller` -> `ipc` (command out), timed by
+//! `deadline`, reported through `telemetry`. See `ARCHITECTURE.md`.
 
-#[cfg(target_arch = "x86_64")]
-pub mod amx_conv;
-pub mod bench;
-pub mod buffer;
 pub mod clock;
-pub mod config;
-pub mod controller;
-#[cfg(all(test, target_arch = "x86_64"))]
-mod conv_reference;
-pub mod daemon;
 pub mod deadline;
-#[cfg(target_arch = "x86_64")]
-pub mod direct_conv;
-pub mod dynimg;
 pub mod ipc;
 pub mod msg;
-pub mod policy;
-pub mod rt;
 pub mod shutdown;
+
+#[cfg(feature = "runtime")]
+pub mod buffer;
+#[cfg(feature = "runtime")]
+pub mod config;
+#[cfg(feature = "runtime")]
+pub mod controller;
+#[cfg(feature = "runtime")]
+pub mod daemon;
+#[cfg(feature = "runtime")]
+pub mod dynimg;
+#[cfg(feature = "runtime")]
+pub mod engine;
+#[cfg(feature = "runtime")]
+pub mod policy;
+#[cfg(feature = "runtime")]
+pub mod rt;
+#[cfg(feature = "runtime")]
 pub mod telemetry;
 
 /// Frames in the dynamic-image window (the paper's K).

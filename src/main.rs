@@ -1,4 +1,5 @@
-//! `geeco`: the control daemon and its tools.
+//! `geeco`: the control daemon (`run`) and its config check (`check-config`). The benchmark is
+//! a bench target of its own: `cargo bench --bench geeco_bench -- --help`.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -7,6 +8,7 @@ use clap::{Parser, Subcommand};
 
 use geeco::config::Config;
 use geeco::daemon::Daemon;
+use geeco::policy::Policy;
 
 /// Real-time GEECO controller: runs a goal-conditioned visuomotor policy at 25 Hz against a
 /// robot (or the `hil_sim` simulator) over iceoryx2 shared memory.
@@ -35,12 +37,9 @@ enum Cmd {
         #[arg(long)]
         report: Option<PathBuf>,
     },
-    /// Benchmark one control step on one core against onnxruntime: random-weight models of
-    /// the paper architecture (GEECO-F, -D, -R at 64, 128, 256 px), inference alone and the
-    /// whole tick over iceoryx2, median / p99 / max, GFLOP/s against the core's peak.
-    Bench(geeco::bench::BenchArgs),
-    /// Validate a configuration file and print the effective configuration (defaults filled
-    /// in). Exits with code 2 and names the offending key if the file is invalid.
+    /// Validate a configuration file and its model (loaded and run once, as `run` would) and
+    /// print the effective configuration (defaults filled in). Exits with code 2 and names the
+    /// offending key if either is invalid.
     CheckConfig {
         /// The TOML file to check.
         file: PathBuf,
@@ -52,20 +51,21 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Cmd::CheckConfig { file } => match Config::load(&file) {
-            Ok(cfg) => {
-                print!("{}", cfg.to_toml());
-                ExitCode::SUCCESS
-            }
+            // The model is loaded as `run` would (signature, metadata, a warm-up step), so a
+            // file that is not a usable policy fails here and not after the bus is open.
+            Ok(cfg) => match Policy::load_with(&cfg.model.path, &cfg.model.engine) {
+                Ok(_) => {
+                    print!("{}", cfg.to_toml());
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: config {}: key 'model.path': {e}", file.display());
+                    ExitCode::from(2)
+                }
+            },
             Err(e) => {
                 eprintln!("error: {e}");
                 ExitCode::from(2)
-            }
-        },
-        Cmd::Bench(args) => match geeco::bench::run(&args) {
-            Ok(_) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("error: {e}");
-                ExitCode::FAILURE
             }
         },
         Cmd::Run {

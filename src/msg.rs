@@ -147,11 +147,6 @@ impl Scenario {
     pub fn from_u32(v: u32) -> Option<Self> {
         Self::ALL.into_iter().find(|s| *s as u32 == v)
     }
-
-    /// Pushing tasks are scored by `push`, the others by `pick` and `place`.
-    pub const fn is_push(self) -> bool {
-        matches!(self, Scenario::Goal2Cube2Push)
-    }
 }
 
 impl fmt::Display for Scenario {
@@ -363,7 +358,8 @@ pub struct EpisodeStatus {
     pub state: u32,
     pub scenario: u32,
     pub steps_done: u32,
-    /// Success flags (0 / 1) per facts §5, final once `state` is FINISHED.
+    /// Success flags (0 / 1) as defined in docs/expert_and_metrics.md (Metrics), final once
+    /// `state` is FINISHED.
     pub reach: u8,
     pub pick: u8,
     pub place: u8,
@@ -468,6 +464,14 @@ pub enum Rejection {
         found: u64,
         expected: u64,
     },
+    /// A task for the episode that is already running.
+    RunningEpisode {
+        episode: u64,
+    },
+    /// A frame whose capture stamp lies after its arrival.
+    FutureCapture {
+        ahead_ns: u64,
+    },
 }
 
 impl Rejection {
@@ -488,11 +492,13 @@ impl Rejection {
             Rejection::WrongEpisode { .. } => "wrong_episode",
             Rejection::NoTask => "no_task",
             Rejection::WrongSeq { .. } => "wrong_seq",
+            Rejection::RunningEpisode { .. } => "running_episode",
+            Rejection::FutureCapture { .. } => "future_capture",
         }
     }
 
     /// Number of distinct variants, for fixed-size counter arrays.
-    pub const COUNT: usize = 14;
+    pub const COUNT: usize = 16;
 
     /// Dense index in `0..COUNT`.
     pub const fn index(&self) -> usize {
@@ -511,6 +517,8 @@ impl Rejection {
             Rejection::WrongEpisode { .. } => 11,
             Rejection::NoTask => 12,
             Rejection::WrongSeq { .. } => 13,
+            Rejection::RunningEpisode { .. } => 14,
+            Rejection::FutureCapture { .. } => 15,
         }
     }
 
@@ -530,6 +538,8 @@ impl Rejection {
         "wrong_episode",
         "no_task",
         "wrong_seq",
+        "running_episode",
+        "future_capture",
     ];
 }
 
@@ -575,6 +585,14 @@ impl fmt::Display for Rejection {
                     "command answers frame {found}, expected frame {expected}"
                 )
             }
+            Rejection::RunningEpisode { episode } => {
+                write!(f, "a task for episode {episode}, which is already running")
+            }
+            Rejection::FutureCapture { ahead_ns } => write!(
+                f,
+                "frame captured {:.3} ms after it arrived (clock or stamp wrong)",
+                ahead_ns as f64 / 1e6
+            ),
         }
     }
 }

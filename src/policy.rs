@@ -17,6 +17,7 @@ use tract_onnx::pb;
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::SimpleState;
 
+use crate::engine::Engine;
 use crate::msg::{Gripper, N_JOINTS};
 
 /// The four network signatures the runtime knows.
@@ -62,11 +63,6 @@ impl Variant {
             Variant::GeecoR => &[Frames, Target, JointsSeq, H, C],
             Variant::E2evmc => &[Frames, JointsSeq, H, C],
         }
-    }
-
-    /// Whether the model is conditioned on a target image.
-    pub const fn uses_target(self) -> bool {
-        !matches!(self, Variant::E2evmc)
     }
 }
 
@@ -190,6 +186,10 @@ pub enum ModelError {
     },
     #[error("model {path}: tract could not build the plan: {reason}")]
     Plan { path: String, reason: String },
+    #[error(
+        "model {path}: a step on zero inputs gives NaN or infinity (corrupt weights?); refused"
+    )]
+    NonFinite { path: String },
 }
 
 /// A failed control step; `Copy` so the tick can count it. The engine's message is logged once
@@ -223,112 +223,6 @@ pub struct PolicyOutput {
 }
 
 type Plan = TypedSimplePlan;
-
-/// How tract prepares a model for this machine. The default is plain tract f32.
-///
-/// Set in the daemon config (`[model] engine`) or with `geeco bench --engine`; each choice is
-/// measured in `docs/perf.md`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub enum EngineOptions {
-    /// tract's own f32 kernels throughout.
-    #[default]
-    #[serde(rename = "f32")]
-    F32,
-    /// 3x3 convolutions on AMX bf16 tiles, one bf16 product per f32 product
-    /// (`crate::amx_conv`), the first layer on an exact f32 direct kernel. Fastest; about 1 %
-    /// error on the commands. Needs AMX-BF16.
-    #[serde(rename = "amx-bf16")]
-    AmxBf16,
-    /// As `AmxBf16` with split operands (three bf16 products per f32 product): near-f32
-    /// accuracy. Needs AMX-BF16.
-    #[serde(rename = "amx-bf16x3")]
-    AmxBf16x3,
-}
-
-impl EngineOptions {
-    pub const ALL: [EngineOptions; 3] = [
-        EngineOptions::F32,
-        EngineOptions::AmxBf16,
-        EngineOptions::AmxBf16x3,
-    ];
-
-    pub const fn name(self) -> &'static str {
-        match self {
-            EngineOptions::F32 => "f32",
-            EngineOptions::AmxBf16 => "amx-bf16",
-            EngineOptions::AmxBf16x3 => "amx-bf16x3",
-        }
-    }
-
-    /// Parses an engine name (`f32`, `amx-bf16`, `amx-bf16x3`; empty for the default).
-    pub fn parse(s: &str) -> Result<Self, String> {
-        let s = s.trim();
-        if s.is_empty() {
-            return Ok(Self::default());
-        }
-        Self::ALL
-            .into_iter()
-            .find(|e| e.name() == s)
-            .ok_or_else(|| {
-                format!("unknown engine '{s}' (expected one of f32, amx-bf16, amx-bf16x3)")
-            })
-    }
-
-    /// Whether this machine can run the engine; the reason when it cannot.
-    pub fn check_available(&self) -> Result<(), String> {
-        let amx = match self {
-            EngineOptions::F32 => return Ok(()),
-            EngineOptions::AmxBf16 | EngineOptions::AmxBf16x3 => {
-                #[cfg(target_arch = "x86_64")]
-                {
-                    crate::amx_conv::available()
-                }
-                #[cfg(not(target_arch = "x86_64"))]
-                {
-                    false
-                }
-            }
-        };
-        if amx {
-            Ok(())
-        } else {
-            Err(format!(
-                "engine {} needs AMX-BF16, which this CPU (or kernel) does not offer",
-                self.name()
-            ))
-        }
-    }
-
-    /// Declutters, applies the chosen rewrites and optimises `model` for this machine.
-    fn optimize(&self, model: TypedModel) -> TractResult<TypedModel> {
-        let mut model = model.into_decluttered()?;
-        if *self != EngineOptions::F32 {
-            self.check_available().map_err(TractError::msg)?;
-            #[cfg(target_arch = "x86_64")]
-            {
-                use crate::amx_conv::{rewrite, Precision};
-                let precision = if *self == EngineOptions::AmxBf16 {
-                    Precision::Bf16
-                } else {
-                    Precision::Bf16x3
-                };
-                let (amx, direct) = rewrite(&mut model, precision)?;
-                log::info!(
-                    "engine {}: {amx} convolutions on AMX bf16 tiles, {direct} on the f32 direct kernel",
-                    self.name()
-                );
-            }
-        }
-        model.optimize()?;
-        Ok(model)
-    }
-}
-
-impl core::fmt::Display for EngineOptions {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.write_str(self.name())
-    }
-}
 
 /// A loaded, optimised model with its reusable execution state.
 pub struct Policy {
@@ -417,11 +311,11 @@ impl Policy {
     /// Loads and checks `path`, builds the optimised plan and one reusable state, with the
     /// default (plain f32) engine options.
     pub fn load(path: &Path) -> Result<Self, ModelError> {
-        Self::load_with(path, &EngineOptions::default())
+        Self::load_with(path, &Engine::default())
     }
 
     /// [`Policy::load`] with the given engine options.
-    pub fn load_with(path: &Path, opts: &EngineOptions) -> Result<Self, ModelError> {
+    pub fn load_with(path: &Path, opts: &Engine) -> Result<Self, ModelError> {
         let p = path.display().to_string();
         if !path.is_file() {
             return Err(ModelError::File {
@@ -581,14 +475,34 @@ impl Policy {
             aux_frame: text("geeco.aux_frame"),
             path: p,
         };
-        Ok(Self {
+        let mut policy = Self {
             meta,
             variant,
             state,
             inputs,
             zero_state,
             out_pos,
-        })
+        };
+        policy.warm_up()?;
+        Ok(policy)
+    }
+
+    /// One step on all-zero inputs, at load: a model that cannot run, or that answers NaN or
+    /// infinity (e.g. corrupt weights), is refused here instead of stopping the arm on every
+    /// tick. It also makes tract allocate its buffers once before the first real frame.
+    fn warm_up(&mut self) -> Result<(), ModelError> {
+        let result = self.step();
+        self.reset();
+        match result {
+            Ok(_) => Ok(()),
+            Err(InferError::NonFiniteOutput) => Err(ModelError::NonFinite {
+                path: self.meta.path.clone(),
+            }),
+            Err(InferError::Engine) => Err(ModelError::Plan {
+                path: self.meta.path.clone(),
+                reason: "the first step on zero inputs failed (see the error above)".into(),
+            }),
+        }
     }
 
     pub fn meta(&self) -> &ModelMeta {
@@ -652,7 +566,7 @@ impl Policy {
     }
 
     /// Runs one control step like [`Policy::step`] and times every node of the plan, in plan
-    /// order. For profiling (`geeco bench --profile`): it allocates, so not for the tick.
+    /// order. For profiling (`geeco_bench --profile`): it allocates, so not for the tick.
     pub fn step_profiled(&mut self) -> Result<(PolicyOutput, Vec<NodeTime>), InferError> {
         let values = self.input_values();
         let mut times = Vec::new();
@@ -769,19 +683,6 @@ mod tests {
         for v in Variant::ALL {
             assert_eq!(Variant::from_name(v.name()), Some(v));
         }
-    }
-
-    #[test]
-    fn engine_names_round_trip_in_parse_and_serde() {
-        for e in EngineOptions::ALL {
-            assert_eq!(EngineOptions::parse(e.name()), Ok(e));
-            let toml = toml::to_string(&std::collections::BTreeMap::from([("engine", e)])).unwrap();
-            assert_eq!(toml.trim(), format!("engine = \"{}\"", e.name()));
-        }
-        assert_eq!(EngineOptions::parse(""), Ok(EngineOptions::F32));
-        assert!(EngineOptions::parse("f16")
-            .unwrap_err()
-            .contains("amx-bf16x3"));
     }
 
     #[test]

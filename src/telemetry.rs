@@ -20,6 +20,8 @@ pub enum Event {
         episode: u64,
         scenario: u32,
         seed: u64,
+        /// The task's sequence numbers began again: a new robot process.
+        robot_restarted: bool,
     },
     TaskRejected {
         reason: Rejection,
@@ -100,7 +102,15 @@ pub fn queue(capacity: usize) -> (Telemetry, Receiver<Event>) {
 fn log_events(rx: Receiver<Event>) {
     for e in rx {
         match e {
-            Event::TaskStarted { episode, scenario, seed } => {
+            Event::TaskStarted {
+                episode,
+                scenario,
+                seed,
+                robot_restarted,
+            } => {
+                if robot_restarted {
+                    log::info!("the robot's task sequence began again at 1: a restarted robot process");
+                }
                 let name = crate::msg::Scenario::from_u32(scenario).map_or("?", |s| s.name());
                 log::info!("task started: episode {episode}, scenario {name}, seed {seed}");
             }

@@ -11,7 +11,23 @@ const BAD: &[(&str, &[&str])] = &[
         "bad_deadline_over_period.toml",
         &["loop.deadline_ms", "must be <= loop.period_ms"],
     ),
-    ("bad_period_zero.toml", &["loop.period_ms", "must be > 0"]),
+    (
+        "bad_period_zero.toml",
+        &["loop.period_ms", "must be in [1, 1000]"],
+    ),
+    (
+        "bad_queue_huge.toml",
+        &["telemetry.queue", "16..=65536", "1099511627776"],
+    ),
+    (
+        "bad_report_folder.toml",
+        &["telemetry.report", "no_such_folder", "does not exist"],
+    ),
+    ("bad_heartbeat.toml", &["loop.heartbeat_ms", "[10, 1000]"]),
+    (
+        "bad_frame_age.toml",
+        &["loop.max_frame_age_ms", "[1, 1000]"],
+    ),
     ("bad_priority.toml", &["rt.priority", "1..=99", "120"]),
     (
         "bad_missing_model.toml",
@@ -88,4 +104,20 @@ fn check_config_cli_prints_effective_config_or_exits_2() {
         .unwrap();
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("rt.priority"));
+}
+
+/// `check-config` loads the model as `run` would: a file that is not an ONNX policy (here a
+/// text file) exits 2 naming the key, before anything would open the bus.
+#[test]
+fn check_config_refuses_a_model_file_that_is_not_a_policy() {
+    let out = Command::new(env!("CARGO_BIN_EXE_geeco"))
+        .args(["check-config", "tests/data/config/bad_model_not_onnx.toml"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("model.path") && err.contains("not_a_model.onnx"),
+        "{err}"
+    );
 }

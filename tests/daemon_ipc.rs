@@ -110,10 +110,14 @@ fn fill_frame(o: &mut Observation, step: u32) {
 }
 
 fn send_task(ports: &mut RobotPorts) {
+    send_task_for(ports, EPISODE);
+}
+
+fn send_task_for(ports: &mut RobotPorts, episode: u64) {
     ports
         .tasks
         .publish_with(|t| {
-            t.episode = EPISODE;
+            t.episode = episode;
             t.seed = 1;
             t.scenario = Scenario::Goal2Cube2Pick as u32;
             t.steps = 200;
@@ -163,7 +167,7 @@ fn daemon_answers_good_frames_and_rejects_bad_ones_across_processes() {
 
     // Each bad frame: no command may answer it, and the next good frame is still answered.
     type Forge = fn(&mut Observation, u64);
-    let bad: [(&str, Forge); 7] = [
+    let bad: [(&str, Forge); 8] = [
         ("bad_magic", |o, seq| {
             fill_frame(o, 99);
             o.header = MsgHeader {
@@ -201,6 +205,12 @@ fn daemon_answers_good_frames_and_rejects_bad_ones_across_processes() {
             o.episode = EPISODE + 1;
             o.header = MsgHeader::new(KIND_OBSERVATION, seq + 1, 0);
         }),
+        // Stamped 10 s in the future: never stale, latency unmeasurable.
+        ("future_capture", |o, seq| {
+            fill_frame(o, 99);
+            o.capture_ns = mono_ns() + 10_000_000_000;
+            o.header = MsgHeader::new(KIND_OBSERVATION, seq + 1, 0);
+        }),
     ];
     for (name, forge) in bad {
         let last = ports.observations.last_seq();
@@ -227,7 +237,7 @@ fn daemon_answers_good_frames_and_rejects_bad_ones_across_processes() {
         serde_json::from_str(&std::fs::read_to_string(&report_path).ok()?).ok()
     })
     .unwrap_or_else(|| panic!("no report; log:\n{}", daemon.log_text()));
-    assert_eq!(report["ticks"], 12, "{report:#}");
+    assert_eq!(report["ticks"], 13, "{report:#}");
     let rejected = &report["counters"]["rejected_frames"];
     for (name, _) in bad {
         assert_eq!(rejected[name], 1, "{name} not counted once: {rejected}");
@@ -312,4 +322,72 @@ fn overrun_safe_stop_latches_until_the_next_task() {
         states.contains(&controller_state::STOPPED),
         "no STOPPED heartbeat: {states:?}"
     );
+}
+
+/// Waits for a heartbeat that names `episode` as the running one.
+fn wait_episode(ports: &RobotPorts, episode: u64, daemon: &Daemon) {
+    wait_for(Duration::from_secs(60), || {
+        let s = ports.controller_status.receive()?;
+        (s.state == controller_state::RUNNING && s.episode == episode).then_some(())
+    })
+    .unwrap_or_else(|| {
+        panic!(
+            "episode {episode} never started; log:\n{}",
+            daemon.log_text()
+        )
+    });
+}
+
+/// A robot process that restarts numbers its messages from 1 again: the live daemon must
+/// serve the new robot's first task (before, it was refused as a repeated sequence number).
+/// A second task for the running episode is refused and changes nothing.
+#[test]
+fn a_restarted_robot_is_served_and_a_duplicate_task_is_refused() {
+    let prefix = format!("geeco-test-{}-restart", std::process::id());
+    let dir = workdir("restart");
+    let daemon = start_daemon(&dir, &prefix, LOCKSTEP_LOOP);
+    let frame_answered = |ports: &mut RobotPorts, episode: u64, step: u32| {
+        let seq = ports
+            .observations
+            .publish_with(|o| {
+                fill_frame(o, step);
+                o.episode = episode;
+            })
+            .unwrap();
+        let cmd = next_command(ports, Duration::from_secs(20));
+        assert_eq!(
+            cmd.map(|c| (c.answers_seq, c.episode)),
+            Some((seq, episode)),
+            "frame {seq} of episode {episode}; log:\n{}",
+            daemon.log_text()
+        );
+    };
+    for (robot, episode) in [(1u64, 100u64), (2, 200)] {
+        // A fresh bus node and fresh publishers: sequence numbers start at 1 again.
+        let bus = Bus::new(&format!("robot{robot}-{}", std::process::id())).unwrap();
+        let mut ports = bus.robot_ports(&ServiceNames::new(&prefix)).unwrap();
+        wait_for(Duration::from_secs(60), || {
+            ports.controller_status.receive().map(|_| ())
+        })
+        .expect("no heartbeat");
+        send_task_for(&mut ports, episode);
+        wait_episode(&ports, episode, &daemon);
+        frame_answered(&mut ports, episode, 0);
+        if robot == 1 {
+            // The same episode again (sequence number 2): refused, the episode runs on.
+            send_task_for(&mut ports, episode);
+            frame_answered(&mut ports, episode, 1);
+        }
+    }
+    let log = daemon.log_text();
+    assert!(
+        log.contains("already running"),
+        "duplicate task not refused:\n{log}"
+    );
+    assert!(
+        log.contains("restarted robot"),
+        "restart not logged:\n{log}"
+    );
+    drop(daemon);
+    let _ = std::fs::remove_dir_all(&dir);
 }

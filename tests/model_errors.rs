@@ -108,3 +108,21 @@ fn a_file_that_is_not_onnx_is_reported() {
         .to_string();
     assert_mentions(&msg, &["garbage.onnx", "not a readable ONNX file"]);
 }
+
+/// A model whose weights are all NaN would load and then answer every tick with a stop; the
+/// warm-up step at load refuses it instead.
+#[test]
+fn a_model_that_can_only_say_nan_is_refused_at_load() {
+    let mut m = tiny();
+    let nan = f32::NAN.to_le_bytes();
+    for t in &mut m.graph.as_mut().unwrap().initializer {
+        if t.data_type == 1 {
+            t.raw_data = t.raw_data.chunks(4).flat_map(|_| nan).collect();
+            t.float_data.iter_mut().for_each(|v| *v = f32::NAN);
+        }
+    }
+    assert_mentions(
+        &load_broken("nan", &m),
+        &["nan.onnx", "NaN or infinity", "refused"],
+    );
+}

@@ -9,7 +9,7 @@
 //! row once per tap from L1, and applies bias and ReLU before its single store. Same f32
 //! arithmetic as tract (FMA, f32 accumulation), only the summation order differs.
 //!
-//! Used by the AMX engines (`crate::amx_conv::rewrite`) for the layers the AMX op declines.
+//! Used by the AMX engines (`super::amx::rewrite`) for the layers the AMX op declines.
 
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::*;
@@ -236,8 +236,8 @@ impl DirectConv {
 
 #[cfg(test)]
 mod tests {
+    use super::super::reference::Conv3x3;
     use super::*;
-    use crate::conv_reference::Conv3x3;
 
     /// Against a float64 evaluation of the same convolution, on an odd size with padding.
     #[test]

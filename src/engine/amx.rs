@@ -27,7 +27,7 @@
 //! (x = hi + lo to 16 significant bits) and computes hi*hi + hi*lo + lo*hi, the three products
 //! that matter: near-f32 accuracy for three times the tile work, still several times the
 //! AVX-512 f32 throughput. The action error of each against
-//! the f32 model is measured by `geeco bench --check` (`docs/perf.md`).
+//! the f32 model is measured by the benchmark's `--check` (`docs/perf.md`).
 //!
 //! The contraction index k is ordered (tap, channel) with channels in pairs, the pairs the
 //! kernel's K2 B layout interleaves: k = (dy * 3 + dx) * cin_even + c. An odd channel count is
@@ -45,7 +45,7 @@ use tract_onnx::tract_core::ops::cnn::{Conv, KernelFormat, PaddingSpec};
 use tract_onnx::tract_core::ops::math::Max;
 use tract_onnx::tract_core::ops::nn::DataFormat;
 
-use crate::direct_conv::DirectConv;
+use super::direct_conv::DirectConv;
 
 /// Output channels and output points per tile.
 const TILE: usize = 16;
@@ -973,8 +973,8 @@ mod tiles {
 
 #[cfg(test)]
 mod tests {
+    use super::super::reference::Conv3x3;
     use super::*;
-    use crate::conv_reference::Conv3x3;
 
     /// A one-conv model, optionally followed by ReLU, in plain tract f32.
     fn conv_model(
