@@ -4,12 +4,13 @@
 use std::time::{Duration, Instant};
 
 use crate::camera::Camera;
-use crate::error::{Result, SimError};
+use crate::dataset::io_err;
 use crate::expert::Expert;
 use crate::layout::EpisodeSpec;
-use crate::recorder::{record, RecordConfig};
+use crate::noise::ActionNoise;
+use crate::recorder::{record, RecordConfig, RecordError};
 use crate::scenario::Scenario;
-use crate::sim::Sim;
+use crate::sim::{Sim, SimError};
 
 pub const BENCH_RES: [usize; 3] = [64, 128, 256];
 
@@ -25,7 +26,7 @@ pub struct Timing {
 }
 
 /// Renders and steps `frames` times along expert episodes of `scenario`.
-pub fn time_resolution(scenario: Scenario, res: usize, frames: u32) -> Result<Timing> {
+pub fn time_resolution(scenario: Scenario, res: usize, frames: u32) -> Result<Timing, SimError> {
     let mut sim = Sim::new(scenario)?;
     let mut cam = Camera::new(&sim, res)?;
     let (mut render, mut physics) = (Duration::ZERO, Duration::ZERO);
@@ -58,7 +59,11 @@ pub fn time_resolution(scenario: Scenario, res: usize, frames: u32) -> Result<Ti
 }
 
 /// Records `episodes` demonstrations at `res` into a temporary folder; returns episodes/s.
-pub fn recorder_throughput(scenario: Scenario, res: usize, episodes: u64) -> Result<f64> {
+pub fn recorder_throughput(
+    scenario: Scenario,
+    res: usize,
+    episodes: u64,
+) -> Result<f64, RecordError> {
     let out = std::env::temp_dir().join(format!("hil_sim_bench_{}", std::process::id()));
     let cfg = RecordConfig {
         scenario,
@@ -66,12 +71,12 @@ pub fn recorder_throughput(scenario: Scenario, res: usize, episodes: u64) -> Res
         res,
         steps: crate::episode::RECORD_STEPS,
         seed: 1,
-        noise: crate::episode::ActionNoise::NONE,
+        noise: ActionNoise::NONE,
         out: out.clone(),
         progress: false,
     };
     let summary = record(&cfg);
-    std::fs::remove_dir_all(&out).map_err(SimError::io(&out))?;
+    std::fs::remove_dir_all(&out).map_err(io_err(&out))?;
     let summary = summary?;
     Ok(summary.recorded as f64 / summary.elapsed.as_secs_f64())
 }

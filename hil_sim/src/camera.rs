@@ -4,14 +4,13 @@
 //! on a CPU they cost tens of milliseconds per frame, the rest costs about one. mujoco-rs flips
 //! OpenGL's bottom-up rows, so frames come out upright (row 0 = top).
 
-use std::path::Path;
-
 use mujoco_rs::prelude::*;
 use mujoco_rs::renderer::MjRenderer;
 
-use crate::error::{Result, SimError};
 use crate::geometry::MAX_RES;
-use crate::sim::Sim;
+use crate::sim::{Sim, SimError};
+
+type Result<T, E = SimError> = std::result::Result<T, E>;
 
 /// Resolutions a frame can have (the controller's list, see `geeco::msg::SUPPORTED_RES`).
 pub fn check_res(res: usize) -> Result<usize> {
@@ -72,20 +71,4 @@ impl Camera {
             .rgb_flat()
             .expect("RGB rendering is enabled at construction"))
     }
-}
-
-/// Writes an RGB frame as a PNG file.
-pub fn write_png(path: &Path, rgb: &[u8], res: usize) -> Result<()> {
-    let file = std::fs::File::create(path).map_err(SimError::io(path))?;
-    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), res as u32, res as u32);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    let png_err = |source| SimError::Png {
-        path: path.to_path_buf(),
-        source,
-    };
-    enc.write_header()
-        .map_err(png_err)?
-        .write_image_data(rgb)
-        .map_err(png_err)
 }

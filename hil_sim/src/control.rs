@@ -1,4 +1,4 @@
-//! The control interface of Gym's Fetch tasks (facts §3), as plain values.
+//! The control interface of Gym's Fetch tasks (docs/scene.md, Control interface), as plain values.
 //!
 //! A command `(dx, dy, dz, g)` moves the mocap target to the gripper's current position plus
 //! 0.05 m per unit (clipped to [-1, 1] first), with the orientation held pointing down, and moves

@@ -12,8 +12,8 @@ use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::episode::ActionNoise;
 use crate::layout::TaskSpec;
+use crate::noise::ActionNoise;
 
 pub const FORMAT: &str = "geeco-demos";
 pub const VERSION: u32 = 1;
@@ -70,7 +70,8 @@ pub enum DatasetError {
     },
 }
 
-fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
+/// `map_err` adapter for an I/O error on `path`.
+pub fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
     move |source| DatasetError::Io {
         path: path.to_path_buf(),
         source,
@@ -128,7 +129,23 @@ pub struct Meta {
     /// Execution noise of the expert (absent in datasets recorded before it existed: none).
     #[serde(default)]
     pub noise: ActionNoise,
+    /// Set when the states come from a learned policy in closed loop (DAgger collection,
+    /// `hil_sim collect`) rather than from the expert; absent for expert demonstrations.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub on_policy: Option<OnPolicy>,
     pub episodes: Vec<EpisodeEntry>,
+}
+
+/// How an on-policy dataset was collected. The labels are still the expert's: the relabelling
+/// expert's command for every visited state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OnPolicy {
+    /// The policy's model file, as given.
+    pub model: String,
+    /// SHA-256 of the model file: which policy visited the states.
+    pub model_sha256: String,
+    /// Probability per step that the expert's command was executed instead of the policy's.
+    pub beta: f64,
 }
 
 impl Meta {
@@ -141,14 +158,19 @@ impl Meta {
             steps,
             seed,
             noise,
+            on_policy: None,
             episodes: Vec::new(),
         }
     }
 
     /// "scenario S, R px, T steps, seed X, noise N": what must match to resume into a folder.
     pub fn identity(&self) -> String {
+        let source = match &self.on_policy {
+            None => String::new(),
+            Some(p) => format!(", on-policy model {} beta {}", p.model_sha256, p.beta),
+        };
         format!(
-            "scenario {}, {} px, {} steps, seed {}, noise sigma {} rate {} contact sigma {}",
+            "scenario {}, {} px, {} steps, seed {}, noise sigma {} rate {} contact sigma {}{source}",
             self.scenario,
             self.res,
             self.steps,
@@ -214,6 +236,12 @@ pub struct EpisodeData {
     pub obj: Vec<[f32; 3]>,
     pub goal: Vec<[f32; 3]>,
     pub finger: Vec<[f32; 2]>,
+    /// On-policy episodes only: the target image the controller was given ([R, R, 3]); an
+    /// expert demonstration's target image is its last frame.
+    pub target: Option<Vec<u8>>,
+    /// On-policy episodes only: the command actually executed at each step (the policy's or,
+    /// with probability beta, the expert's), beside the expert's label in `cmd`.
+    pub executed: Option<Vec<[f32; 4]>>,
 }
 
 impl EpisodeData {
@@ -229,6 +257,8 @@ impl EpisodeData {
             obj: Vec::with_capacity(steps),
             goal: Vec::with_capacity(steps),
             finger: Vec::with_capacity(steps),
+            target: None,
+            executed: None,
         }
     }
 
@@ -244,6 +274,7 @@ impl EpisodeData {
         let obj = f32s(self.obj.as_flattened());
         let goal = f32s(self.goal.as_flattened());
         let finger = f32s(self.finger.as_flattened());
+        let executed = self.executed.as_ref().map(|e| f32s(e.as_flattened()));
         let grip: Vec<u8> = self
             .grip_class
             .iter()
@@ -252,7 +283,7 @@ impl EpisodeData {
         fn view(dtype: Dtype, shape: Vec<usize>, data: &[u8]) -> TensorView<'_> {
             TensorView::new(dtype, shape, data).expect("shapes match the buffers by construction")
         }
-        let tensors = [
+        let mut tensors = vec![
             ("rgb", view(Dtype::U8, vec![t, r, r, 3], &self.rgb)),
             ("joints", view(Dtype::F32, vec![t, 7], &joints)),
             ("cmd", view(Dtype::F32, vec![t, 4], &cmd)),
@@ -262,6 +293,12 @@ impl EpisodeData {
             ("goal", view(Dtype::F32, vec![t, 3], &goal)),
             ("finger", view(Dtype::F32, vec![t, 2], &finger)),
         ];
+        if let Some(target) = &self.target {
+            tensors.push(("target", view(Dtype::U8, vec![r, r, 3], target)));
+        }
+        if let Some(executed) = &executed {
+            tensors.push(("executed", view(Dtype::F32, vec![t, 4], executed)));
+        }
         safetensors::serialize(tensors, Some(metadata)).expect("valid tensors always serialise")
     }
 }
@@ -284,6 +321,21 @@ fn tensor<'a>(
         return Err(bad(format!("{:?} {:?}", view.dtype(), view.shape())));
     }
     Ok(view.data())
+}
+
+/// A tensor only some episodes have: `None` if absent, checked like [`tensor`] if present.
+fn optional<'a>(
+    st: &SafeTensors<'a>,
+    path: &Path,
+    name: &'static str,
+    dtype: Dtype,
+    shape: &[usize],
+) -> Result<Option<&'a [u8]>, DatasetError> {
+    if st.names().iter().any(|n| *n == name) {
+        tensor(st, path, name, dtype, shape).map(Some)
+    } else {
+        Ok(None)
+    }
 }
 
 fn rows<const N: usize>(bytes: &[u8]) -> Vec<[f32; N]> {
@@ -348,6 +400,8 @@ pub fn read_episode(
         obj: rows(tensor(&st, &path, "obj", Dtype::F32, &[t, 3])?),
         goal: rows(tensor(&st, &path, "goal", Dtype::F32, &[t, 3])?),
         finger: rows(tensor(&st, &path, "finger", Dtype::F32, &[t, 2])?),
+        target: optional(&st, &path, "target", Dtype::U8, &[r, r, 3])?.map(<[u8]>::to_vec),
+        executed: optional(&st, &path, "executed", Dtype::F32, &[t, 4])?.map(rows),
     })
 }
 

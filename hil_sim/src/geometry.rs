@@ -1,4 +1,4 @@
-//! Every figure of the scene and the robot in one place (facts §1-§3), so the MJCF generator,
+//! Every figure of the scene and the robot in one place (docs/scene.md), so the MJCF generator,
 //! the layout sampler, the expert and the tests cannot disagree.
 
 /// World position of `base_link` (the parked mobile base).
@@ -52,7 +52,7 @@ pub const CUP_WALL: f64 = 0.006;
 pub const CUP_HALF_H: f64 = 0.03;
 pub const CUP_MASS: f64 = 5.0;
 
-/// Arm chain: (body, offset from parent, joint axis, range). Offsets are facts §2.
+/// Arm chain: (body, offset from parent, joint axis, range). Offsets: docs/scene.md, Robot.
 pub const SHOULDER_PAN_OFFSET: [f64; 3] = [0.1195, 0.0, 0.3486];
 pub const TORSO_OFFSET: [f64; 3] = [-0.0869, 0.0, 0.3774];
 pub const SHOULDER_LIFT_OFFSET: [f64; 3] = [0.117, 0.0, 0.06];
@@ -79,13 +79,14 @@ pub const ARM_JOINTS: [&str; 7] = [
     "wrist_roll_joint",
 ];
 
-/// Start pose of gripper_link for pick-and-place (facts §3); pushing starts higher.
+/// Start pose of gripper_link for pick-and-place (docs/scene.md, Control interface); pushing
+/// starts higher.
 pub const START_POS_PICK: [f64; 3] = [1.3419, 0.7491, 0.555];
 pub const START_Z_PUSH: f64 = 0.8;
 /// Half-width of the uniform random offset added to the start pose on each axis.
 pub const START_JITTER: f64 = 0.02;
 
-/// The camera (facts §1).
+/// The camera (docs/scene.md, Scene).
 pub const CAMERA_POS: [f64; 3] = [3.19, 0.744, 1.40];
 pub const CAMERA_EULER: [f64; 3] = [0.0, 1.1, 1.57];
 pub const CAMERA_FOVY_DEG: f64 = 43.3;

@@ -1,5 +1,5 @@
 //! Seeded episode layouts: where objects, pads and distractors start, which object goes to which
-//! goal, and the gripper's start offset (facts §1, §3).
+//! goal, and the gripper's start offset (docs/scene.md, Scene and Control interface).
 //!
 //! Items are placed on a jittered 4 x 7 grid over the spawn area; a cell is accepted only if the
 //! item keeps clear of everything placed before it. Task objects keep a wider clearance along y,

@@ -1,24 +1,30 @@
 //! `hil_sim`: the MuJoCo stand-in for the Fetch robot. See `hil_sim --help`.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::{Parser, Subcommand};
 
 use hil_sim::bench::{recorder_throughput, time_resolution, BENCH_RES};
-use hil_sim::camera::{check_res, write_png, Camera};
+use hil_sim::camera::{check_res, Camera};
+use hil_sim::dagger::Collect;
 use hil_sim::dataset::verify;
-use hil_sim::episode::{run_expert, ActionNoise, EVAL_STEPS, RECORD_STEPS};
-use hil_sim::error::{Result, SimError};
+use hil_sim::episode::{run_expert, EVAL_STEPS, RECORD_STEPS};
+use hil_sim::error::Error;
+use hil_sim::eval::trials::SplitChoice;
 use hil_sim::eval::{self, EvalArgs};
 use hil_sim::expert::Expert;
 use hil_sim::layout::EpisodeSpec;
 use hil_sim::metrics::{Report, Tally};
+use hil_sim::noise::ActionNoise;
+use hil_sim::output::{write_json, write_png};
 use hil_sim::recorder::{record, RecordConfig};
 use hil_sim::scenario::{parse_scenario, Scenario};
 use hil_sim::server::{random_specs, serve, Mode, ServeConfig};
-use hil_sim::sim::Sim;
+use hil_sim::sim::{Sim, SimError};
+
+type Result<T, E = Error> = std::result::Result<T, E>;
 
 #[derive(Parser)]
 #[command(version, about = "MuJoCo stand-in for the Fetch robot: scenes, scripted expert, demonstrations, serving", long_about = None)]
@@ -127,9 +133,9 @@ enum Command {
         episodes: u32,
         #[arg(long, default_value_t = EVAL_STEPS)]
         steps: u32,
-        /// Service-name prefix; controller and robot must use the same.
-        #[arg(long, default_value = "geeco")]
-        instance: String,
+        /// Service-name prefix; controller and robot must use the same (`geeco run --prefix`).
+        #[arg(long, visible_alias = "instance", default_value = "geeco")]
+        prefix: String,
         /// realtime: stop the arm after this many ms without a valid command.
         #[arg(long, default_value_t = 200)]
         stop_after_ms: u64,
@@ -148,14 +154,41 @@ enum Command {
     /// Flags given twice take the last value.
     #[command(args_override_self = true)]
     Eval(EvalArgs),
-}
-
-fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
-    let text = serde_json::to_string_pretty(value).map_err(|source| SimError::Json {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    std::fs::write(path, text + "\n").map_err(SimError::io(path))
+    /// DAgger collection: run the policy in closed loop through the geeco daemon (lockstep) on
+    /// the training layouts of the dataset recorded with --seed, execute the expert's command
+    /// with probability --beta per step and the policy's otherwise, and store every visited
+    /// state with the relabelling expert's command as its label (docs/contracts.md §1,
+    /// `on_policy` in meta.json). Resumes an interrupted run in --out. Prints the policy's
+    /// success on the collected episodes.
+    Collect {
+        /// The ONNX policy that drives (docs/contracts.md §2).
+        #[arg(long)]
+        model: PathBuf,
+        /// Its resolution (the frames are rendered at the size the daemon announces; a
+        /// different one is refused).
+        #[arg(long, default_value = "64", value_parser = parse_res)]
+        res: usize,
+        #[arg(long, value_parser = parse_scenario)]
+        scenario: Scenario,
+        /// Episodes: the first N training layouts of the dataset.
+        #[arg(long)]
+        episodes: u32,
+        /// The expert dataset's seed (`hil_sim record --seed`): its training layouts are used.
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+        /// Probability per step that the expert's command is executed instead of the policy's.
+        #[arg(long)]
+        beta: f64,
+        /// Dataset folder (created if missing, resumed if it holds the same collection).
+        #[arg(long)]
+        out: PathBuf,
+        /// Daemon configuration [default: rt_config/lockstep.toml].
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// The geeco daemon binary [default: `geeco` next to this executable].
+        #[arg(long)]
+        geeco: Option<PathBuf>,
+    },
 }
 
 fn run_expert_cmd(
@@ -173,7 +206,7 @@ fn run_expert_cmd(
             &spec,
             steps,
             ActionNoise::NONE,
-            |_, _, _| Ok(()),
+            |_, _, _| Ok::<(), SimError>(()),
         )?);
     }
     let skill = sim.kit().skill;
@@ -200,7 +233,7 @@ fn run_snapshot(scenario: Scenario, seed: u64, res: usize, steps: u32, out: Path
     }
     let mut cam = Camera::new(&sim, res)?;
     let rgb = cam.render(&mut sim)?.to_vec();
-    write_png(&out, &rgb, res)?;
+    write_png(&out, &rgb, res, res)?;
     println!(
         "{}: {scenario}, seed {seed}, after {steps} expert steps (phase: {})",
         out.display(),
@@ -236,7 +269,7 @@ fn run_bench(scenario: Scenario, frames: u32, record_episodes: u64) -> Result<()
 fn run_verify(dir: PathBuf) -> Result<bool> {
     let v = verify(&dir)?;
     for (index, err) in &v.bad {
-        eprintln!("episode {index}: {err}");
+        log::warn!("episode {index}: {err}");
     }
     println!(
         "{}: {} of {} episodes verified, {} bad",
@@ -311,7 +344,7 @@ fn run(cli: Cli) -> Result<bool> {
             seed,
             episodes,
             steps,
-            instance,
+            prefix,
             stop_after_ms,
             command_timeout_ms,
             heartbeat_timeout_ms,
@@ -322,7 +355,7 @@ fn run(cli: Cli) -> Result<bool> {
                 mode,
                 res: Some(res),
                 steps,
-                instance,
+                prefix,
                 stop_after: Duration::from_millis(stop_after_ms),
                 command_timeout: Duration::from_millis(command_timeout_ms),
                 heartbeat_timeout: Duration::from_millis(heartbeat_timeout_ms),
@@ -334,10 +367,43 @@ fn run(cli: Cli) -> Result<bool> {
                 write_json(&path, &served.summary.report(seed))?;
             }
             if let Some(e) = served.error {
-                return Err(e);
+                return Err(e.into());
             }
         }
         Command::Eval(args) => return run_eval(&args),
+        Command::Collect {
+            model,
+            res,
+            scenario,
+            episodes,
+            seed,
+            beta,
+            out,
+            config,
+            geeco,
+        } => {
+            let args = EvalArgs {
+                model,
+                scenario,
+                trials: episodes,
+                mode: Mode::Lockstep,
+                split: SplitChoice::Train,
+                seed,
+                steps: RECORD_STEPS,
+                report: out.join("collect_report.json"),
+                jobs: 1,
+                video: None,
+                videos: 0,
+                config,
+                geeco,
+                stop_after_ms: 200,
+                command_timeout_ms: 10_000,
+                heartbeat_timeout_ms: 3_000,
+                shard: None,
+                collect: Some((Collect { out, beta }, res)),
+            };
+            return run_eval(&args);
+        }
     }
     Ok(true)
 }
@@ -347,7 +413,7 @@ fn run_eval(args: &EvalArgs) -> Result<bool> {
     let report = match eval::run(args) {
         Ok(r) => r,
         Err(e) => {
-            eprintln!("hil_sim eval: {e}");
+            log::error!("eval: {e}");
             return Ok(false);
         }
     };
@@ -356,8 +422,8 @@ fn run_eval(args: &EvalArgs) -> Result<bool> {
         println!("report: {}", args.report.display());
     }
     if !report.complete {
-        eprintln!(
-            "hil_sim eval: INCOMPLETE, {} of {} trials finished: {}",
+        log::error!(
+            "eval: INCOMPLETE, {} of {} trials finished: {}",
             report.trials,
             report.trials_requested,
             report
@@ -370,11 +436,12 @@ fn run_eval(args: &EvalArgs) -> Result<bool> {
 }
 
 fn main() -> ExitCode {
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
     match run(Cli::parse()) {
         Ok(true) => ExitCode::SUCCESS,
         Ok(false) => ExitCode::FAILURE,
         Err(e) => {
-            eprintln!("hil_sim: {e}");
+            log::error!("{e}");
             ExitCode::FAILURE
         }
     }

@@ -1,4 +1,5 @@
-//! Success metrics (facts §5), evaluated on every step, and binomial confidence intervals.
+//! Success metrics (docs/expert_and_metrics.md, Metrics), evaluated on every step, and binomial
+//! confidence intervals.
 //!
 //! - reach: the grip site came within 6.25 cm of the task object at some step;
 //! - pick: the grip site came within 2.5 cm of the object at some step while the fingers were
@@ -185,8 +186,8 @@ impl Tally {
     }
 }
 
-/// The metrics the paper reports for a skill, in its column order (facts §8): pushing has no
-/// pick column.
+/// The metrics the paper reports for a skill, in its column order (the paper's Table I; see
+/// docs/expert_and_metrics.md, "The paper's results"): pushing has no pick column.
 pub fn paper_metrics(skill: Skill) -> &'static [&'static str] {
     match skill {
         Skill::PickPlace => &["reach", "pick", "place"],

@@ -19,16 +19,27 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::camera::Camera;
 use crate::dataset::{
-    episode_file, sha256_hex, verified_bytes, DatasetError, EpisodeData, EpisodeEntry, Meta, Split,
-    EPISODE_DIR,
+    episode_file, io_err, sha256_hex, verified_bytes, DatasetError, EpisodeData, EpisodeEntry,
+    Meta, Split, EPISODE_DIR,
 };
-use crate::episode::{run_expert, ActionNoise};
-use crate::error::{Result, SimError};
+use crate::episode::run_expert;
 use crate::layout::{EpisodeSpec, TaskSpec};
 use crate::metrics::EpisodeResult;
+use crate::noise::ActionNoise;
 use crate::rng::derive_seed;
 use crate::scenario::{kit, Scenario};
-use crate::sim::Sim;
+use crate::sim::{Sim, SimError};
+
+/// Why a recording stopped: the scene or renderer, or the dataset folder.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+}
+
+type Result<T, E = RecordError> = std::result::Result<T, E>;
 
 /// Expert attempts per episode before a failed one is kept (marked `success: false`).
 pub const MAX_ATTEMPTS: u64 = 10;
@@ -102,7 +113,7 @@ pub fn record_episode(
     spec: &EpisodeSpec,
     steps: u32,
     noise: ActionNoise,
-) -> Result<(EpisodeData, EpisodeResult)> {
+) -> Result<(EpisodeData, EpisodeResult), SimError> {
     let mut data = EpisodeData::with_capacity(steps as usize, cam.res());
     let result = run_expert(sim, spec, steps, noise, |sim, _step, action| {
         let truth = sim.truth();
@@ -122,16 +133,58 @@ pub fn record_episode(
         data.goal.push(truth.goal.map(|v| v as f32));
         data.finger.push(truth.finger.map(|v| v as f32));
         data.steps += 1;
-        Ok(())
+        Ok::<(), SimError>(())
     })?;
     Ok((data, result))
 }
 
 /// Writes `bytes` to `path` through a temporary file and a rename.
-fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
+fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), DatasetError> {
     let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).map_err(SimError::io(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(SimError::io(path))
+    std::fs::write(&tmp, bytes).map_err(io_err(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io_err(path))?;
+    Ok(())
+}
+
+/// Writes one finished episode of `slot` (drawn with layout seed `seed`) into `dir` and lists
+/// it in `meta.json`, both atomically: an interruption loses at most this episode.
+pub fn store_episode(
+    dir: &Path,
+    meta: &mut Meta,
+    scenario: Scenario,
+    slot: &DatasetSlot,
+    seed: u64,
+    data: &EpisodeData,
+    success: bool,
+) -> Result<(), DatasetError> {
+    // One header key: safetensors writes its metadata map in hash order, so several keys
+    // would make the same recording come out with different bytes (and SHA-256) each time.
+    let metadata = HashMap::from([(
+        "geeco_episode".to_string(),
+        format!(
+            r#"{{"scenario":"{}","seed":{seed},"task_object":{},"task_goal":{}}}"#,
+            scenario.name(),
+            slot.task.object,
+            slot.task.goal
+        ),
+    )]);
+    let bytes = data.to_safetensors(metadata);
+    let file = episode_file(slot.index);
+    write_atomically(&dir.join(&file), &bytes)?;
+    meta.episodes.retain(|e| e.index != slot.index);
+    meta.episodes.push(EpisodeEntry {
+        index: slot.index,
+        file,
+        seed,
+        layout: slot.group,
+        task: slot.task,
+        split: slot.split,
+        bytes: bytes.len() as u64,
+        sha256: sha256_hex(&bytes),
+        success,
+    });
+    meta.episodes.sort_by_key(|e| e.index);
+    meta.store(dir)
 }
 
 /// Loads the folder's metadata for resuming, or starts a new one.
@@ -156,7 +209,7 @@ fn open_meta(cfg: &RecordConfig) -> Result<Meta> {
 pub fn record(cfg: &RecordConfig) -> Result<RecordSummary> {
     let start = Instant::now();
     std::fs::create_dir_all(cfg.out.join(EPISODE_DIR))
-        .map_err(SimError::io(cfg.out.join(EPISODE_DIR)))?;
+        .map_err(io_err(&cfg.out.join(EPISODE_DIR)))?;
     let mut meta = open_meta(cfg)?;
     let mut summary = RecordSummary::default();
 
@@ -182,7 +235,7 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordSummary> {
                 present.insert(entry.index, entry);
             }
             Err(e) => {
-                bar.suspend(|| eprintln!("episode {}: {e}; recording it again", entry.index));
+                bar.suspend(|| log::warn!("episode {}: {e}; recording it again", entry.index));
                 broken.insert(entry.index);
             }
         }
@@ -215,30 +268,17 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordSummary> {
         );
         if !result.goal {
             summary.failures += 1;
-            bar.suspend(|| eprintln!("episode {index}: the expert failed {MAX_ATTEMPTS} times; kept with success=false"));
+            bar.suspend(|| log::warn!("episode {index}: the expert failed {MAX_ATTEMPTS} times; kept with success=false"));
         }
-        let metadata = HashMap::from([
-            ("scenario".to_string(), cfg.scenario.name().to_string()),
-            ("seed".to_string(), seed.to_string()),
-            ("task_object".to_string(), slot.task.object.to_string()),
-            ("task_goal".to_string(), slot.task.goal.to_string()),
-        ]);
-        let bytes = data.to_safetensors(metadata);
-        let file = episode_file(index);
-        write_atomically(&cfg.out.join(&file), &bytes)?;
-        meta.episodes.push(EpisodeEntry {
-            index,
-            file,
+        store_episode(
+            &cfg.out,
+            &mut meta,
+            cfg.scenario,
+            &slot,
             seed,
-            layout: slot.group,
-            task: slot.task,
-            split: slot.split,
-            bytes: bytes.len() as u64,
-            sha256: sha256_hex(&bytes),
-            success: result.goal,
-        });
-        meta.episodes.sort_by_key(|e| e.index);
-        meta.store(&cfg.out)?;
+            &data,
+            result.goal,
+        )?;
         summary.recorded += 1;
         summary.repaired += broken.contains(&index) as u64;
         bar.inc(1);

@@ -129,13 +129,6 @@ mod tests {
     use super::*;
 
     #[test]
-    fn push_skill_matches_the_controllers_view() {
-        for s in Scenario::ALL {
-            assert_eq!(kit(s).skill == Skill::Push, s.is_push(), "{s}");
-        }
-    }
-
-    #[test]
     fn parse_lists_names() {
         assert_eq!(parse_scenario("bg-prisma"), Ok(Scenario::BgPrisma));
         let err = parse_scenario("nope").unwrap_err();

@@ -2,18 +2,40 @@
 //!
 //! [`Sim`] owns the MuJoCo model and data of one scenario. `reset` places the episode's items,
 //! poses the arm near its start pose by inverse kinematics and lets the mocap weld settle it;
-//! `step` applies one command (facts §3) and runs 20 physics substeps. Ground truth (grip site,
-//! object, goal, fingers) is exposed for labels and metrics only; the controller sees frames and
-//! [`Sim::joints`].
+//! `step` applies one command (docs/scene.md, Control interface) and runs 20 physics substeps.
+//! Ground truth (grip site, object, goal, fingers) is exposed for labels and metrics only; the
+//! controller sees frames and [`Sim::joints`].
 
 use mujoco_rs::prelude::*;
 
 use crate::control::{Action, DOWN_QUAT, SETTLE_STEPS, SUBSTEPS};
-use crate::error::{Result, SimError};
 use crate::geometry::*;
 use crate::layout::{EpisodeSpec, CLUTTER_POOL};
 use crate::scenario::{kit, Kit, Scenario};
 use crate::scene::{mjcf, parking_xy, PRISMA_STRIPES};
+
+/// Why a scene, its renderer or a frame size could not be set up. The step path has no error
+/// cases: commands are validated before they reach the simulation.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("MuJoCo could not compile the {scenario} scene: {source:?}")]
+    Model {
+        scenario: &'static str,
+        source: MjModelError,
+    },
+    #[error("the {scenario} scene lacks the {kind} named '{name}'")]
+    MissingName {
+        scenario: &'static str,
+        kind: &'static str,
+        name: String,
+    },
+    #[error("cannot open an offscreen renderer (EGL on Mesa; run scripts/setup_mujoco.sh): {0}")]
+    Renderer(#[from] mujoco_rs::prelude::RendererError),
+    #[error("resolution {0} px is not supported (one of 16, 64, 128, 256)")]
+    Resolution(usize),
+}
+
+type Result<T, E = SimError> = std::result::Result<T, E>;
 
 /// Hue advance of the BG:Prisma stripes per control step (a full cycle every 40 steps).
 const PRISMA_HUE_PER_STEP: f64 = 0.025;

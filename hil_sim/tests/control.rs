@@ -1,4 +1,4 @@
-//! The control interface of facts §3.
+//! The control interface of docs/scene.md, Control interface.
 //!
 //! Tolerances: the mocap target moves by exactly 0.05 m per unit (1e-9 m). The grip site
 //! follows through the soft weld and the arm's inertia, so, as in Gym's Fetch, it covers a

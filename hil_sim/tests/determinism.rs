@@ -2,11 +2,13 @@
 
 use hil_sim::camera::Camera;
 use hil_sim::dataset::sha256_hex;
-use hil_sim::episode::{run_expert, ActionNoise, RECORD_STEPS};
+use hil_sim::episode::{run_expert, RECORD_STEPS};
 use hil_sim::expert::Expert;
 use hil_sim::layout::EpisodeSpec;
+use hil_sim::noise::ActionNoise;
 use hil_sim::scenario::Scenario;
 use hil_sim::sim::Sim;
+use hil_sim::sim::SimError;
 
 fn frame_hashes(scenario: Scenario, seed: u64, steps: usize) -> Vec<String> {
     let mut sim = Sim::new(scenario).unwrap();
@@ -52,7 +54,7 @@ fn reset_clears_the_previous_episode() {
         &EpisodeSpec::from_seed(scenario, 99),
         50,
         ActionNoise::NONE,
-        |_, _, _| Ok(()),
+        |_, _, _| Ok::<(), SimError>(()),
     )
     .unwrap();
     sim.reset(&EpisodeSpec::from_seed(scenario, 5));
@@ -81,7 +83,7 @@ fn expert_run(seed: u64, noise: ActionNoise) -> (Vec<[f64; 3]>, Vec<[f64; 3]>, b
         |sim, _, action| {
             path.push(sim.truth().ee);
             labels.push(action.delta);
-            Ok(())
+            Ok::<(), SimError>(())
         },
     )
     .unwrap();

@@ -389,3 +389,88 @@ fn a_frozen_daemon_is_noticed_by_its_silence_and_stopped() {
     assert!(r["ticks"].as_u64().unwrap() >= 120, "{}", r["ticks"]);
     assert_nothing_left(&before);
 }
+
+/// DAgger collection (`hil_sim collect`) through the real daemon: the episodes verify, are
+/// flagged on-policy, carry their target image and executed commands, and their labels are
+/// the relabelling expert's for the states visited. The check replays each episode: a fresh
+/// simulation driven by the stored executed commands must pass through the stored states,
+/// and a fresh relabelling expert must give the stored label in every one of them.
+#[test]
+fn collect_stores_on_policy_states_with_the_relabelling_experts_labels() {
+    use hil_sim::dagger::{from_f32, to_f32};
+    use hil_sim::dataset::{read_episode, verify};
+    use hil_sim::expert::Expert;
+    use hil_sim::layout::EpisodeSpec;
+    use hil_sim::scenario::Scenario;
+    use hil_sim::sim::Sim;
+
+    let _turn = TURNS.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iceoryx_files();
+    let dir = workdir("collect");
+    let out = dir.join("onpolicy");
+    let collect = |episodes: &str| {
+        Command::new(hil_sim())
+            .current_dir(workspace())
+            .args(["collect", "--model", MODEL, "--scenario", "goal2cube2-pick"])
+            .args(["--episodes", episodes, "--beta", "0.5", "--seed", "7"])
+            .arg("--out")
+            .arg(&out)
+            .arg("--geeco")
+            .arg(geeco())
+            .output()
+            .unwrap()
+    };
+    let first = collect("1");
+    let (stdout, stderr) = text(&first);
+    assert!(first.status.success(), "{stdout}\n{stderr}");
+    // A second run resumes: it adds the missing episode and keeps the first.
+    let second = collect("2");
+    let (stdout, stderr) = text(&second);
+    assert!(second.status.success(), "{stdout}\n{stderr}");
+    assert!(
+        stdout.contains("1 of 1 trials"),
+        "only the new episode is served:\n{stdout}"
+    );
+
+    let v = verify(&out).unwrap();
+    assert_eq!((v.good.len(), v.bad.len()), (2, 0));
+    let policy = v.meta.on_policy.as_ref().expect("flagged on-policy");
+    assert_eq!(policy.beta, 0.5);
+    assert_eq!(policy.model_sha256.len(), 64);
+    assert!(v
+        .meta
+        .episodes
+        .iter()
+        .all(|e| e.split == hil_sim::dataset::Split::Train));
+
+    let mut sim = Sim::new(Scenario::Goal2Cube2Pick).unwrap();
+    let (mut from_policy, mut steps) = (0, 0);
+    for entry in &v.meta.episodes {
+        let ep = read_episode(&out, &v.meta, entry).unwrap();
+        let target = ep.target.as_ref().expect("target image stored");
+        assert_eq!(target.len(), 64 * 64 * 3);
+        let executed = ep.executed.as_ref().expect("executed commands stored");
+        sim.reset(&EpisodeSpec::with_task(
+            Scenario::Goal2Cube2Pick,
+            entry.seed,
+            entry.task,
+        ));
+        let mut expert = Expert::new(sim.kit());
+        for t in 0..ep.steps {
+            let truth = sim.truth();
+            assert_eq!(ep.ee[t], truth.ee.map(|x| x as f32), "state at step {t}");
+            let label = to_f32(&expert.relabel(&truth));
+            assert_eq!(ep.cmd[t], label, "label at step {t}");
+            assert_eq!(ep.grip_class[t], label[3] as i64 + 1);
+            from_policy += usize::from(executed[t] != label);
+            steps += 1;
+            sim.step(&from_f32(executed[t]));
+        }
+    }
+    // beta = 0.5: the policy's commands drove a good share of the steps.
+    assert!(
+        from_policy * 5 > steps,
+        "{from_policy} of {steps} steps ran the policy's command"
+    );
+    assert_nothing_left(&before);
+}

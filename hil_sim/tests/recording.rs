@@ -19,7 +19,7 @@ fn config(out: &Path, episodes: u64) -> RecordConfig {
         res: 16,
         steps: 100,
         seed: 7,
-        noise: hil_sim::episode::ActionNoise::NONE,
+        noise: hil_sim::noise::ActionNoise::NONE,
         out: out.to_path_buf(),
         progress: false,
     }
@@ -75,7 +75,7 @@ fn record_verify_resume_and_reject_corruption() {
             meta.episodes[0].task,
         ),
         100,
-        hil_sim::episode::ActionNoise::NONE,
+        hil_sim::noise::ActionNoise::NONE,
     )
     .unwrap()
     .0;
@@ -147,7 +147,7 @@ fn a_file_that_is_not_safetensors_is_rejected() {
 #[test]
 fn noisy_recordings_say_so_and_refuse_to_resume_without_noise() {
     let dir = temp_dir("noise");
-    let noise = hil_sim::episode::ActionNoise::new(0.5, 0.3).unwrap();
+    let noise = hil_sim::noise::ActionNoise::new(0.5, 0.3).unwrap();
     record(&RecordConfig {
         noise,
         ..config(&dir, 2)
@@ -161,13 +161,38 @@ fn noisy_recordings_say_so_and_refuse_to_resume_without_noise() {
 
 #[test]
 fn contact_noise_is_part_of_what_a_resume_must_match_and_old_files_read_as_none() {
-    let transit = hil_sim::episode::ActionNoise::new(0.5, 0.3).unwrap();
+    let transit = hil_sim::noise::ActionNoise::new(0.5, 0.3).unwrap();
     let contact = transit.with_contact(0.15).unwrap();
     let meta = |noise| Meta::new("goal2cube2-push", 64, 100, 7, noise);
     assert_ne!(meta(transit).identity(), meta(contact).identity());
     assert!(meta(contact).identity().contains("contact sigma 0.15"));
     // a meta.json written before contact noise existed has no contact_sigma: none
     let old = r#"{"sigma": 0.5, "rate": 0.3}"#;
-    let parsed: hil_sim::episode::ActionNoise = serde_json::from_str(old).unwrap();
+    let parsed: hil_sim::noise::ActionNoise = serde_json::from_str(old).unwrap();
     assert_eq!(parsed, transit);
+}
+
+/// The same seed gives the same bytes: every episode file's SHA-256, and so `meta.json` and
+/// the dataset id the trainer derives from it. (Before, the file header's metadata came out
+/// in hash order, different on each run.)
+#[test]
+fn recordings_are_byte_reproducible() {
+    let (a, b) = (temp_dir("repro_a"), temp_dir("repro_b"));
+    record(&config(&a, 3)).unwrap();
+    record(&config(&b, 3)).unwrap();
+    let hashes = |dir: &Path| -> Vec<String> {
+        Meta::load(dir)
+            .unwrap()
+            .episodes
+            .iter()
+            .map(|e| e.sha256.clone())
+            .collect()
+    };
+    assert_eq!(hashes(&a), hashes(&b));
+    assert_eq!(
+        std::fs::read(a.join("meta.json")).unwrap(),
+        std::fs::read(b.join("meta.json")).unwrap()
+    );
+    let _ = std::fs::remove_dir_all(&a);
+    let _ = std::fs::remove_dir_all(&b);
 }

@@ -19,7 +19,7 @@ fn config(instance: &str, mode: Mode, steps: u32) -> ServeConfig {
         mode,
         res: Some(RES),
         steps,
-        instance: instance.into(),
+        prefix: instance.into(),
         stop_after: Duration::from_millis(100),
         command_timeout: Duration::from_secs(5),
         heartbeat_timeout: Duration::from_secs(5),
@@ -115,7 +115,7 @@ fn run(
     cfg: ServeConfig,
     answer: impl FnMut(u32, &mut ControllerPorts, Command),
 ) -> (ServeSummary, Seen) {
-    let instance = cfg.instance.clone();
+    let instance = cfg.prefix.clone();
     let server = thread::spawn(move || {
         let served = serve(&cfg, &random_specs(cfg.scenario, SEED, 1), &mut ());
         assert!(served.error.is_none(), "{:?}", served.error);
@@ -187,7 +187,7 @@ fn lockstep_applies_valid_commands_and_rejects_bad_ones() {
         &mut cam,
         &spec,
         100,
-        hil_sim::episode::ActionNoise::NONE,
+        hil_sim::noise::ActionNoise::NONE,
     )
     .unwrap();
     assert_eq!(seen.target, demo.rgb[99 * RES * RES * 3..].to_vec());

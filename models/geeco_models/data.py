@@ -164,6 +164,11 @@ def read_episode(root: str, entry: dict, res: int, steps: int | None = None) -> 
         raise CorruptEpisode(f"{path}: only {t_len} steps")
     if steps is not None and t_len != steps:
         raise CorruptEpisode(f"{path}: {t_len} steps, meta.json says {steps}")
+    optional = {"target": (np.uint8, (res, res, 3)), "executed": (np.float32, (t_len, 4))}
+    for name, (dt, shape) in optional.items():  # on-policy episodes only (hil_sim collect)
+        if name in tensors and (tensors[name].dtype != dt or tensors[name].shape != shape):
+            raise CorruptEpisode(f"{path}: {name} is {tensors[name].dtype} {tensors[name].shape}, "
+                                 f"expected {np.dtype(dt)} {shape}")
     for name in ("joints", "cmd", "ee", "obj"):
         if not np.all(np.isfinite(tensors[name])):
             raise CorruptEpisode(f"{path}: {name} holds NaN or inf")
@@ -223,9 +228,13 @@ class DemoDataset:
         self.lens = lens
         self.start = np.concatenate([[0], np.cumsum(lens)[:-1]]).astype(np.int64)
         self.n_steps = int(lens.sum())
-        # flat arrays
+        # flat arrays. An on-policy episode (hil_sim collect) carries the target image it was
+        # given as a tensor of its own; those images follow the N episode frames, so frame
+        # indices of windows stay 0 .. N-1.
+        own_target = [x.get("target") for x in eps]
+        extra = [t[None] for t in own_target if t is not None]
         self.frames = np.ascontiguousarray(
-            np.concatenate([x["rgb"] for x in eps]).transpose(0, 3, 1, 2))  # [N,3,R,R] u8
+            np.concatenate([x["rgb"] for x in eps] + extra).transpose(0, 3, 1, 2))  # [N+E,3,R,R] u8
         self.joints = np.concatenate([x["joints"] for x in eps]).astype(np.float32)
         cmd = np.concatenate([x["cmd"] for x in eps]).astype(np.float32)
         self.cmd = cmd
@@ -244,7 +253,14 @@ class DemoDataset:
         self.ep_of = ep_of
         self.buf_idx = self.start[ep_of][:, None] + np.maximum(
             t_of[:, None] + np.arange(k)[None] - (k - 1), 0)  # [N, K] global frame indices
-        self.target_idx = (self.start + lens - 1)[ep_of]  # [N]
+        target_of_ep = self.start + lens - 1
+        n_extra = 0
+        for i, t in enumerate(own_target):
+            if t is not None:
+                target_of_ep[i] = self.n_steps + n_extra
+                n_extra += 1
+        self.target_of_ep = target_of_ep
+        self.target_idx = target_of_ep[ep_of]  # [N]
         # dynamic images
         needs = NEEDS[variant]
         per_img = 3 * self.res * self.res * 4
@@ -256,16 +272,17 @@ class DemoDataset:
         t1 = time.perf_counter()
         if self.precomputed:
             if "dyn" in needs:
-                self.dyn = np.empty(self.frames.shape, dtype=np.float32)
+                self.dyn = np.empty((self.n_steps, *self.frames.shape[1:]), dtype=np.float32)
             if "diff" in needs:
-                self.diff = np.empty(self.frames.shape, dtype=np.float32)
+                self.diff = np.empty((self.n_steps, *self.frames.shape[1:]), dtype=np.float32)
             for i in range(len(eps)):
                 a, b = self.start[i], self.start[i] + lens[i]
                 f = self.frames[a:b]
                 if self.dyn is not None:
                     self.dyn[a:b] = dynimg.episode_dyn_np(f, k)
                 if self.diff is not None:
-                    self.diff[a:b] = dynimg.episode_diff_np(f)
+                    self.diff[a:b] = dynimg.episode_diff_np(
+                        f, target_u8=self.frames[self.target_of_ep[i]])
         self.precompute_s = time.perf_counter() - t1
         log.info("%s/%s: %d episodes (%d skipped), %d windows, read %.2fs, dynimg %.2fs (%s)",
                  self.root, split, len(eps), len(self.skipped), self.n_steps, self.read_s,

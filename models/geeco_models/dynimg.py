@@ -1,4 +1,4 @@
-"""Dynamic images (approximate rank pooling), facts §6.
+"""Dynamic images (approximate rank pooling), docs/network.md "Dynamic images" (the paper's §III).
 
     rho(I_1..I_H) = sum_t alpha_t * I_t
     alpha_t = 2 (H - t + 1) - (H + 1) (Harm_H - Harm_{t-1}),   Harm_0 = 0,  t = 1 oldest
@@ -112,10 +112,12 @@ def episode_dyn_np(frames_u8: np.ndarray, k: int = K_DEFAULT) -> np.ndarray:
     return normalise_np(d, n_lead=1)
 
 
-def episode_diff_np(frames_u8: np.ndarray, target_index: int = -1) -> np.ndarray:
-    """Normalised rho(I_t, I_T) at every step, I_T = frame ``target_index`` (default the last)."""
+def episode_diff_np(frames_u8: np.ndarray, target_index: int = -1,
+                    target_u8: np.ndarray | None = None) -> np.ndarray:
+    """Normalised rho(I_t, I_T) at every step, I_T = ``target_u8`` ([3, R, R]) if given, else
+    frame ``target_index`` (default the last)."""
     f = _to_unit_float(frames_u8)
-    tgt = f[target_index]
+    tgt = f[target_index] if target_u8 is None else _to_unit_float(target_u8)
     a = alphas_f32(2)
     d = np.zeros(f.shape, dtype=np.float32)
     d += a[0] * (f - tgt[None])

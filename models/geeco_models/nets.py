@@ -1,4 +1,4 @@
-"""GEECO-F, GEECO-D, GEECO-R and E2EVMC (facts §7, the paper's §3 and appendix).
+"""GEECO-F, GEECO-D, GEECO-R and E2EVMC (docs/network.md; the paper's §III and appendix A-C).
 
 Encoder (psi_OBS, psi_DYN, psi_DIFF; same shape, weights not shared)
 --------------------------------------------------------------------
@@ -55,7 +55,7 @@ VARIANTS = ("geeco-f", "geeco-d", "geeco-r", "e2evmc")
 FILTERS = (32, 48, 64, 128, 192, 256, 256, 256)
 N_JOINTS = 7
 K_DEFAULT = 4
-# table-top centre (facts §1: table body (1.40, 0.75), surface z = 0.2835) and a 25 cm scale
+# table-top centre (docs/scene.md, Scene: table body (1.40, 0.75), surface z = 0.2835), 25 cm scale
 AUX_CENTRE = (1.40, 0.75, 0.2835)
 AUX_SCALE = 0.25
 

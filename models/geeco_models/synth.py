@@ -2,9 +2,9 @@
 
 Top-down toy scene: a grey background, a blue pad (goal), a red cube (object) and a white square
 (the gripper, its size growing with height). The "expert" moves the gripper to the cube and then
-to the pad with the facts §4 proportional law, closes on the cube, opens over the pad. It has the
-structure of the real data (commands that depend on where things are in the image), so a few
-training steps visibly lower the loss.
+to the pad with the scripted expert's proportional law (docs/expert_and_metrics.md), closes on the
+cube, opens over the pad. It has the structure of the real data (commands that depend on where
+things are in the image), so a few training steps visibly lower the loss.
 """
 
 from __future__ import annotations

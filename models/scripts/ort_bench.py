@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Time one ONNX policy in onnxruntime on one CPU core, the reference `geeco bench` compares to.
+"""Time one ONNX policy in onnxruntime on one CPU core, the reference `geeco_bench` (cargo bench) compares to.
 
     python3 models/scripts/ort_bench.py MODEL.onnx [--iters 200] [--warmup 20] [--cpu N]
         [--period-ms 40] [--priority 0] [--opt all|extended|basic|disable]
@@ -7,10 +7,10 @@
 The session is single-threaded and sequential (intra_op_num_threads = 1, inter_op_num_threads
 = 1, ORT_SEQUENTIAL, no spinning), and the process pins itself to one CPU with
 os.sched_setaffinity before the session is created (default: the first CPU of the current
-affinity mask; `geeco bench` passes the core it pinned itself to). With --priority > 0 it also
+affinity mask; `geeco_bench` (cargo bench) passes the core it pinned itself to). With --priority > 0 it also
 takes SCHED_FIFO at that priority, and with --period-ms > 0 it starts one call every period
 (like the 25 Hz control loop); it locks its memory (mlockall) once the session is built: all
-exactly as `geeco bench` times tract. Inputs follow the contract
+exactly as `geeco_bench` (cargo bench) times tract. Inputs follow the contract
 (docs/contracts.md §2): images uniform in [0, 1], joints in [-2, 2] rad, zero h and c; the state
 outputs are fed back into the next call like the controller does. Each timed call is
 `session.run` on preallocated numpy inputs (binding overhead included, as in a real caller).
@@ -33,7 +33,7 @@ import numpy as np
 
 
 def lock_memory() -> bool:
-    """mlockall(MCL_CURRENT | MCL_FUTURE), as `geeco bench` and the daemon do."""
+    """mlockall(MCL_CURRENT | MCL_FUTURE), as `geeco_bench` (cargo bench) and the daemon do."""
     import ctypes
 
     try:

@@ -1,15 +1,15 @@
 #!/usr/bin/env python3
-"""Scaling table and plot from `geeco bench --json` output.
+"""Scaling table and plot from `cargo bench --bench geeco_bench -- --json` output.
 
-    geeco bench --json > bench.jsonl
+    cargo bench --bench geeco_bench -- --json > bench.jsonl
     python3 models/scripts/plot_bench.py bench.jsonl [--png docs/img/bench_scaling.png] [--md -]
 
-Reads one JSON object per line (the keys `geeco bench --json` prints; other lines are skipped),
+Reads one JSON object per line (the keys `cargo bench --bench geeco_bench -- --json` prints; other lines are skipped),
 writes a PNG with two panels (whole-tick median and inference median against resolution, one
 line per variant and engine, onnxruntime's median dashed, the 30 ms deadline budget dotted) and
 prints a markdown table (variant, resolution, engine, tick p50 / p99, inference p50, onnxruntime
 p50, ratio, GFLOP/s). Medians are plotted because on a shared machine the p99 is set by the
-machine's own stalls (see `geeco bench`'s stall probe); the table keeps the p99. Needs
+machine's own stalls (see `geeco_bench` (cargo bench)'s stall probe); the table keeps the p99. Needs
 matplotlib for the PNG only.
 """
 
@@ -87,7 +87,7 @@ def plot(rows, png):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("jsonl", help="geeco bench --json output ('-' for stdin)")
+    ap.add_argument("jsonl", help="cargo bench --bench geeco_bench -- --json output ('-' for stdin)")
     ap.add_argument("--png", default="docs/img/bench_scaling.png")
     a = ap.parse_args(argv)
     rows = load(a.jsonl)

@@ -20,9 +20,10 @@ pub mod video;
 use std::path::PathBuf;
 
 use crate::episode::EVAL_STEPS;
-use crate::error::SimError;
 use crate::scenario::{parse_scenario, Scenario};
 use crate::server::Mode;
+use crate::server::ServeError;
+use crate::sim::SimError;
 use report::EvalReport;
 use trials::{parse_shard, Shard, SplitChoice};
 
@@ -91,6 +92,10 @@ pub struct EvalArgs {
     /// Internal: run only shard I of J (1-based) of the trials, as `--jobs` does.
     #[arg(long, hide = true, value_parser = parse_shard)]
     pub shard: Option<Shard>,
+    /// Set by `hil_sim collect`: record the served states into an on-policy dataset, for a
+    /// model at this resolution.
+    #[arg(skip)]
+    pub collect: Option<(crate::dagger::Collect, usize)>,
 }
 
 impl EvalArgs {
@@ -144,6 +149,12 @@ impl EvalArgs {
 pub enum EvalError {
     #[error(transparent)]
     Sim(#[from] SimError),
+    #[error(transparent)]
+    Serve(#[from] ServeError),
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
+    #[error(transparent)]
+    Dataset(#[from] crate::dataset::DatasetError),
     #[error("{what} not found: {path}")]
     Missing { what: &'static str, path: PathBuf },
     #[error("nothing to evaluate: --trials and --steps must be at least 1")]
@@ -170,9 +181,11 @@ pub enum EvalError {
 /// early still returns (and writes) its report, with `complete: false` and the reason.
 pub fn run(args: &EvalArgs) -> Result<EvalReport, EvalError> {
     args.check()?;
-    if let Some(dir) = &args.video {
+    // The report's folder holds the daemon's files too; make it first.
+    let report_dir = args.report.parent().filter(|d| !d.as_os_str().is_empty());
+    for dir in report_dir.into_iter().chain(args.video.as_deref()) {
         std::fs::create_dir_all(dir).map_err(|source| EvalError::Io {
-            path: dir.clone(),
+            path: dir.to_path_buf(),
             source,
         })?;
     }
@@ -203,7 +216,7 @@ pub fn run(args: &EvalArgs) -> Result<EvalReport, EvalError> {
                 report.scenario
             );
             plot::latency_histogram_png(&path, &stats, &title)?;
-            eprintln!("hil_sim eval: wrote {}", path.display());
+            log::info!("wrote {}", path.display());
         }
     }
     Ok(report)

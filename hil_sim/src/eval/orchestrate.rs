@@ -19,10 +19,15 @@ use super::report::{DaemonStats, EvalEpisode, EvalReport};
 use super::trials::{Shard, Trial};
 use super::video::Clip;
 use super::{EvalArgs, EvalError};
-use crate::error::{Result, SimError};
+use crate::control::Action;
+use crate::dagger::Collector;
 use crate::layout::EpisodeSpec;
 use crate::scenario::{kit, Skill};
-use crate::server::{serve, Mode, Observer, ServeConfig, ServeSummary, ServedEpisode, StepView};
+use crate::server::{
+    serve, Mode, Observer, ServeConfig, ServeError, ServeSummary, ServedEpisode, StepView,
+};
+
+type Result<T, E = ServeError> = std::result::Result<T, E>;
 
 /// How long the daemon may take to load its model and send its first heartbeat.
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(120);
@@ -44,6 +49,8 @@ struct Watch<'a> {
     trials: &'a [Trial],
     skill: Skill,
     clip: Option<Clip>,
+    /// `hil_sim collect`: records every served state with the expert's label.
+    collector: Option<Collector>,
 }
 
 impl Watch<'_> {
@@ -51,14 +58,24 @@ impl Watch<'_> {
         if let (Some(clip), Some(dir)) = (self.clip.take(), &self.args.video) {
             let path = dir.join(format!("trial_{:03}.gif", clip.trial + 1));
             clip.write_gif(&path)?;
-            eprintln!("{}: wrote {}", self.label, path.display());
+            log::info!("{}: wrote {}", self.label, path.display());
         }
         Ok(())
     }
 }
 
 impl Observer for Watch<'_> {
+    fn execute(&mut self, commanded: Action) -> Action {
+        match &mut self.collector {
+            Some(c) => c.execute(commanded),
+            None => commanded,
+        }
+    }
+
     fn step(&mut self, v: &StepView) {
+        if let Some(c) = &mut self.collector {
+            c.step(v);
+        }
         let trial = self.trials[v.index].index;
         if self.args.video.is_none() || trial >= self.args.videos {
             return;
@@ -75,7 +92,7 @@ impl Observer for Watch<'_> {
         } else {
             "place"
         };
-        eprintln!(
+        log::info!(
             "{}: trial {}/{}: reach {} pick {} {goal} {}{} | {} steps, late {} missing {} rejected {} | loop {:.2} ms mean, {:.2} max",
             self.label,
             self.trials[index].index + 1,
@@ -92,8 +109,11 @@ impl Observer for Watch<'_> {
             e.loop_ms_max,
         );
         self.write_clip()?;
+        if let (Some(c), Some(slot)) = (&mut self.collector, &self.trials[index].slot) {
+            c.finish(slot, e).map_err(ServeError::Collect)?;
+        }
         if e.aborted {
-            return Err(SimError::CommandTimeout {
+            return Err(ServeError::CommandTimeout {
                 step: e.steps_done,
                 ms: self.args.command_timeout_ms,
             });
@@ -103,7 +123,7 @@ impl Observer for Watch<'_> {
 
     fn check(&mut self) -> Result<()> {
         match self.daemon.exited() {
-            Some(status) => Err(SimError::ControllerExited {
+            Some(status) => Err(ServeError::ControllerExited {
                 pid: self.daemon.pid(),
                 status: status.to_string(),
             }),
@@ -114,7 +134,7 @@ impl Observer for Watch<'_> {
 
 /// Says what ended a shard early, naming the process that failed.
 fn explain(
-    error: &SimError,
+    error: &ServeError,
     daemon: &mut ChildProc,
     files: &DaemonFiles,
     trials: &[Trial],
@@ -129,8 +149,8 @@ fn explain(
     };
     let pid = daemon.pid();
     match error {
-        SimError::Interrupted => return format!("interrupted{at} (SIGINT or SIGTERM)"),
-        SimError::ControllerShutdown => {
+        ServeError::Interrupted => return format!("interrupted{at} (SIGINT or SIGTERM)"),
+        ServeError::ControllerShutdown => {
             return format!(
                 "the geeco daemon (pid {pid}) shut down{at}: someone sent it SIGINT or SIGTERM"
             )
@@ -151,9 +171,9 @@ fn explain(
             format!("the geeco daemon (pid {pid}) died{at}: {status}{log}")
         }
         None => match error {
-            SimError::ControllerSilent { .. }
-            | SimError::CommandTimeout { .. }
-            | SimError::NoController { .. } => {
+            ServeError::ControllerSilent { .. }
+            | ServeError::CommandTimeout { .. }
+            | ServeError::NoController { .. } => {
                 format!("the geeco daemon (pid {pid}) hangs{at}: {error}; it was stopped")
             }
             other => format!("hil_sim failed{at}: {other}"),
@@ -165,7 +185,7 @@ fn explain(
 /// does that ([`Bus::new`]).
 fn clean_shared_memory() {
     if let Err(e) = Bus::new(&format!("hil_sim-eval-cleanup-{}", std::process::id())) {
-        eprintln!("hil_sim eval: could not check shared memory for leftovers: {e}");
+        log::warn!("could not check shared memory for leftovers: {e}");
     }
 }
 
@@ -185,7 +205,7 @@ pub fn run_shard(
         &prefix,
         &files,
     )?;
-    eprintln!(
+    log::info!(
         "{label}: started the geeco daemon (pid {}) on prefix '{prefix}', log {}",
         daemon.pid(),
         files.log.display()
@@ -195,11 +215,33 @@ pub fn run_shard(
         mode: args.mode,
         res: None,
         steps: args.steps,
-        instance: prefix,
+        prefix,
         stop_after: Duration::from_millis(args.stop_after_ms),
         command_timeout: Duration::from_millis(args.command_timeout_ms),
         heartbeat_timeout: Duration::from_millis(args.heartbeat_timeout_ms),
         connect_timeout: Some(CONNECT_TIMEOUT),
+    };
+    let collector = match &args.collect {
+        Some((c, res)) => Some(Collector::open(
+            c,
+            args.scenario,
+            args.seed,
+            args.steps,
+            *res,
+            &args.model,
+        )?),
+        None => None,
+    };
+    // A resumed collection serves only the episodes it does not have yet.
+    let trials: Vec<Trial> = match &collector {
+        Some(c) => {
+            let done = c.collected();
+            trials
+                .into_iter()
+                .filter(|t| t.slot.is_none_or(|s| !done.contains(&s.index)))
+                .collect()
+        }
+        None => trials,
     };
     let specs: Vec<EpisodeSpec> = trials.iter().map(|t| t.spec.clone()).collect();
     let mut watch = Watch {
@@ -209,11 +251,12 @@ pub fn run_shard(
         trials: &trials,
         skill: kit(args.scenario).skill,
         clip: None,
+        collector,
     };
     let served = serve(&cfg, &specs, &mut watch);
     // A run that broke off mid-trial still shows what happened up to there.
     if let Err(e) = watch.write_clip() {
-        eprintln!("{label}: {e}");
+        log::error!("{label}: {e}");
     }
     let mut failure = served.error.map(|e| {
         explain(
@@ -269,7 +312,7 @@ fn shard_report(report: &Path, shard: Shard) -> PathBuf {
 /// `--shard I/J` and a shard report path) and merges their reports.
 pub fn run_parallel(args: &EvalArgs) -> Result<EvalReport, EvalError> {
     if args.mode == Mode::Realtime {
-        eprintln!(
+        log::info!(
             "hil_sim eval: {} realtime shards share this machine's cores (and the config's CPU pin); \
              their latency figures include that contention",
             args.jobs

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use super::font::{glyph, GLYPH_H, GLYPH_W};
 use super::report::DaemonStats;
-use crate::error::{Result, SimError};
+use crate::output::{write_png, OutputError};
 
 pub type Rgb = [u8; 3];
 
@@ -117,18 +117,8 @@ impl Canvas {
         }
     }
 
-    pub fn write_png(&self, path: &Path) -> Result<()> {
-        let file = std::fs::File::create(path).map_err(SimError::io(path))?;
-        let mut enc =
-            png::Encoder::new(std::io::BufWriter::new(file), self.w as u32, self.h as u32);
-        enc.set_color(png::ColorType::Rgb);
-        enc.set_depth(png::BitDepth::Eight);
-        let png_err = |source| SimError::Png {
-            path: path.to_path_buf(),
-            source,
-        };
-        let mut writer = enc.write_header().map_err(png_err)?;
-        writer.write_image_data(&self.rgb).map_err(png_err)
+    pub fn write_png(&self, path: &Path) -> Result<(), OutputError> {
+        write_png(path, &self.rgb, self.w as usize, self.h as usize)
     }
 }
 
@@ -156,7 +146,11 @@ fn tick_step(span: f64, n: f64) -> f64 {
 /// The latency histogram: bars of the daemon's observation-to-command latencies (count on a
 /// log scale, so the rare slow ticks that decide p99.9 stay visible), lines at p50, p99 and
 /// p99.9, and the deadline when it falls inside the plotted range.
-pub fn latency_histogram_png(path: &Path, stats: &DaemonStats, title: &str) -> Result<()> {
+pub fn latency_histogram_png(
+    path: &Path,
+    stats: &DaemonStats,
+    title: &str,
+) -> Result<(), OutputError> {
     const W: i64 = 720;
     const H: i64 = 420;
     const LEFT: i64 = 70;

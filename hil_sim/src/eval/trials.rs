@@ -3,8 +3,9 @@
 //! `--split test --seed X` re-creates the held-out episodes of the dataset `hil_sim record
 //! --seed X` writes: dataset episodes are walked in index order, those whose layout group
 //! falls in the split are kept, and each is drawn on its first attempt (the recorder redraws
-//! an episode only when the expert fails, which it rarely does; see facts §4). Trials past the
-//! dataset's end continue the same sequence, so they are still layouts no model trained on.
+//! an episode only when the expert fails, which it rarely does; see docs/expert_and_metrics.md,
+//! Recording). Trials past the dataset's end continue the same sequence, so they are still
+//! layouts no model trained on.
 //! `--split any` draws layout and task at random from `(seed, trial)`.
 
 use serde::{Deserialize, Serialize};

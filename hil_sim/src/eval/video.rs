@@ -11,11 +11,11 @@ use std::path::Path;
 use geeco::msg::Gripper;
 
 use super::plot::{text_advance, text_height, Canvas, Rgb, DARK, GREY, WHITE};
-use crate::error::{Result, SimError};
 use crate::geometry::{
     CUBE_HALF, GOAL_RGB, OBJECT_RGB, PAD_HALF, SPAWN_X, SPAWN_Y, TABLE_POS, TABLE_TOP_HALF,
 };
 use crate::layout::EpisodeSpec;
+use crate::output::OutputError;
 use crate::server::StepView;
 
 const MARGIN: usize = 6;
@@ -92,8 +92,8 @@ impl Clip {
     }
 
     /// Encodes the clip as an animated GIF at `path`.
-    pub fn write_gif(&self, path: &Path) -> Result<()> {
-        let gif_err = |source| SimError::Gif {
+    pub fn write_gif(&self, path: &Path) -> Result<(), OutputError> {
+        let gif_err = |source| OutputError::Gif {
             path: path.to_path_buf(),
             source,
         };
@@ -103,7 +103,7 @@ impl Clip {
             3 * panel + 4 * MARGIN,
             MARGIN + LINE + panel + MARGIN + 2 * LINE,
         );
-        let file = std::fs::File::create(path).map_err(SimError::io(path))?;
+        let file = std::fs::File::create(path).map_err(OutputError::io(path))?;
         let mut enc = gif::Encoder::new(std::io::BufWriter::new(file), w as u16, h as u16, &[])
             .map_err(gif_err)?;
         enc.set_repeat(gif::Repeat::Infinite).map_err(gif_err)?;

@@ -1,6 +1,6 @@
-//! The scripted expert (facts §4): proportional control towards a phase target,
-//! `(dx, dy, dz) = 6 (target - grip site)`, sent unclipped (the control interface clips); the
-//! recorder stores it as sent.
+//! The scripted expert (docs/expert_and_metrics.md, Scripted expert): proportional control
+//! towards a phase target, `(dx, dy, dz) = 6 (target - grip site)`, sent unclipped (the control
+//! interface clips); the recorder stores it as sent.
 //!
 //! The expert reads ground truth ([`Truth`]); it is the demonstrator, never the controller.
 
@@ -19,6 +19,11 @@ const MIN_GRASP_HEIGHT: f64 = 0.022;
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+/// Length of the horizontal (x, y) part of `v`.
+fn horizontal(v: [f64; 3]) -> f64 {
+    v[0].hypot(v[1])
 }
 
 fn norm(v: [f64; 3]) -> f64 {
@@ -56,6 +61,18 @@ impl Expert {
             Expert::PickPlace(e) => e.act(t),
             Expert::Push(e) => e.act(t),
         }
+    }
+
+    /// The command for the current state when that state may be anyone's (a learned
+    /// policy's, in on-policy relabelling as in DAgger, Ross et al. 2011): the phase is first
+    /// re-derived from ground truth, then the expert acts as usual. From the expert's own
+    /// states this gives the same commands as [`Expert::act`].
+    pub fn relabel(&mut self, t: &Truth) -> Action {
+        match self {
+            Expert::PickPlace(e) => e.resync(t),
+            Expert::Push(e) => e.resync(t),
+        }
+        self.act(t)
     }
 
     /// Whether the arm is moving through free space (no contact, no tolerance to meet

@@ -1,7 +1,8 @@
 //! Pick-and-place: approach above, descend, close, lift, carry over the goal, drop, idle.
 
-use super::{grip_height, norm, sub, toward};
+use super::{grip_height, horizontal, norm, sub, toward};
 use crate::control::{Action, Gripper};
+use crate::geometry::TABLE_Z;
 use crate::sim::Truth;
 
 const APPROACH_HEIGHT: f64 = 0.05;
@@ -19,6 +20,16 @@ const CLOSE_STILL: f64 = 0.0005;
 const RELEASE_OPENING: f64 = 0.035;
 const RELEASE_MAX_STEPS: u32 = 3;
 const IDLE_STEPS: u32 = 10;
+/// Relabelling: the object counts as held when its centre is this close to the grip site
+/// (horizontally, vertically) and the fingers are neither open nor shut on nothing.
+const HELD_XY: f64 = 0.015;
+const HELD_Z: f64 = 0.02;
+const HELD_OPENING: [f64; 2] = [0.008, 0.03];
+/// Relabelling: an object not held this close to the goal (horizontally) counts as placed,
+/// falling or resting (inside the metric's 5 cm, so that a marginal placement is redone).
+const PLACED_DIST: f64 = 0.04;
+/// Relabelling: above the object within this horizontally, a descent may go straight down.
+const ALIGNED_XY: f64 = 0.01;
 
 /// Phases, in order.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -68,6 +79,46 @@ impl PickPlace {
     /// Approach and carry move through free space.
     pub fn in_transit(&self) -> bool {
         matches!(self.phase, Phase::Approach | Phase::Carry)
+    }
+
+    /// Re-derives the phase from ground truth alone, for states the expert did not drive
+    /// into (a policy's, when relabelling): the current phase stays where the state agrees
+    /// with it (so the counted phases, close and release, run their course), else the expert
+    /// jumps to the phase that state belongs to.
+    pub fn resync(&mut self, t: &Truth) {
+        let d = sub(t.obj, t.ee);
+        let o = opening(t);
+        let held = horizontal(d) < HELD_XY
+            && d[2].abs() < HELD_Z
+            && (HELD_OPENING[0]..HELD_OPENING[1]).contains(&o);
+        let placed = !held && horizontal(sub(t.obj, t.goal)) < PLACED_DIST;
+        let grasp = [t.obj[0], t.obj[1], grip_height(t.obj)];
+        let aligned = horizontal(sub(grasp, t.ee)) < ALIGNED_XY;
+        let consistent = match self.phase {
+            Phase::Approach => !held && !placed,
+            Phase::Descend => !held && !placed && aligned,
+            Phase::Close { .. } => !placed && norm(sub(grasp, t.ee)) < 2.0 * ALIGNED_XY,
+            Phase::Lift { .. } | Phase::Carry => held,
+            // Letting go over the goal: the object is held, then falls.
+            Phase::Release { .. } => horizontal(sub(t.ee, t.goal)) < 2.0 * CARRY_TOL,
+            Phase::Idle { .. } | Phase::Done => placed,
+        };
+        if consistent {
+            return;
+        }
+        self.phase = if placed {
+            Phase::Done
+        } else if held && t.obj[2] < TABLE_Z + LIFT_HEIGHT {
+            Phase::Lift {
+                target: [t.ee[0], t.ee[1], t.ee[2] + LIFT_HEIGHT],
+            }
+        } else if held {
+            Phase::Carry
+        } else if aligned && t.ee[2] > grasp[2] && t.ee[2] < grasp[2] + APPROACH_HEIGHT + LIFT_TOL {
+            Phase::Descend
+        } else {
+            Phase::Approach
+        };
     }
 
     pub fn act(&mut self, t: &Truth) -> Action {

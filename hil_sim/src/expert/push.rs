@@ -1,5 +1,5 @@
 //! Pushing: line up 10 cm behind the object on the far side from the goal, fingers closed, push
-//! along one axis, then along the other if still needed (facts §4).
+//! along one axis, then along the other if still needed (docs/expert_and_metrics.md, Pushing).
 //!
 //! The order of the two legs is planned once at the start: x first, unless the other object
 //! sits where the gripper would land or in the swept path, then y first. The push itself is
@@ -27,6 +27,10 @@ const CLOSED_HALF: [f64; 2] = [FINGER_HALF[2], FINGER_OFFSET + FINGER_HALF[1]];
 /// Clearance an obstacle needs from a leg's swept corridor (object + gripper + margin).
 const CORRIDOR_HALF: f64 = CUBE_HALF + CUBE_HALF + 0.015;
 const CORRIDOR_END: f64 = 0.045;
+/// Relabelling: the gripper is lined up for a push when it is this close to the object's line
+/// across the push, this close to pushing height, and behind the object by at most
+/// `BEHIND + LINE_TOL`.
+const LINE_TOL: f64 = 0.015;
 
 /// Phases of one leg, in order. `dir` is the sign of the push along the leg's axis, fixed when
 /// the leg starts, so the gripper never crosses to the far side of an object that overshot.
@@ -41,11 +45,13 @@ enum Phase {
     Down { leg: usize, dir: f64 },
     /// Push until the object is level with the goal along the axis.
     Push { leg: usize, dir: f64 },
-    /// Back off and up, clear of the object, before the next leg.
+    /// Back off (by `dir` along leg `leg`'s axis; 0: straight up) and up, clear of the object,
+    /// then line up for leg `next`.
     Retreat {
         leg: usize,
         dir: f64,
         from: [f64; 3],
+        next: usize,
     },
     /// Hold still, fingers closed.
     Done,
@@ -87,7 +93,83 @@ fn clear_plan(t: &Truth, other: [f64; 3], order: [usize; 2]) -> bool {
     true
 }
 
+/// The order of the two legs: x first, unless the other object is in the way of that and not
+/// of the other order.
+fn plan(t: &Truth) -> [usize; 2] {
+    match t.other {
+        Some(other) if !clear_plan(t, other, [0, 1]) && clear_plan(t, other, [1, 0]) => [1, 0],
+        _ => [0, 1],
+    }
+}
+
+/// Whether the gripper is lined up behind the object for a push along `axis` in direction
+/// `dir`, at pushing height `z`.
+fn lined_up(t: &Truth, axis: usize, dir: f64, z: f64) -> bool {
+    let behind = dir * (t.obj[axis] - t.ee[axis]);
+    (t.ee[1 - axis] - t.obj[1 - axis]).abs() < LINE_TOL
+        && (t.ee[2] - z).abs() < LINE_TOL
+        && behind > 0.0
+        && behind < BEHIND + LINE_TOL
+}
+
 impl Push {
+    /// Re-derives the phase from ground truth alone, for states the expert did not drive
+    /// into (a policy's, when relabelling). The leg order is planned again from the current
+    /// state; the current phase stays where the state agrees with it, else the expert goes to
+    /// the phase that state belongs to: pushing if lined up, lining up from above if the
+    /// gripper is high, otherwise up first (a sideways move at pushing height could sweep
+    /// the object or the other one).
+    pub fn resync(&mut self, t: &Truth) {
+        if self.phase == Phase::Plan {
+            return;
+        }
+        let z = grip_height(t.obj);
+        let order = plan(t);
+        let want = (0..2).find(|&leg| (t.goal[order[leg]] - t.obj[order[leg]]).abs() > AXIS_TOL);
+        let same_plan = order == self.order;
+        let consistent = match self.phase {
+            Phase::Plan => true,
+            Phase::Push { leg, dir } => {
+                let axis = self.order[leg];
+                lined_up(t, axis, dir, z) && dir * (t.goal[axis] - t.obj[axis]) >= AXIS_TOL / 2.0
+            }
+            Phase::Down { leg, dir } => {
+                let axis = self.order[leg];
+                same_plan
+                    && want == Some(leg)
+                    && dir == push_dir(t.obj, t.goal, axis)
+                    && (t.ee[1 - axis] - t.obj[1 - axis]).abs() < LINE_TOL
+                    && (dir * (t.obj[axis] - t.ee[axis]) - BEHIND).abs() < WAYPOINT_TOL + LINE_TOL
+            }
+            Phase::Above { leg } => same_plan && want == Some(leg) && t.ee[2] > z + CLEARANCE / 2.0,
+            Phase::Retreat { .. } => same_plan && want.is_some(),
+            Phase::Done => want.is_none(),
+        };
+        if consistent {
+            return;
+        }
+        self.order = order;
+        self.phase = match want {
+            None => Phase::Done,
+            Some(leg) => {
+                let axis = order[leg];
+                let dir = push_dir(t.obj, t.goal, axis);
+                if lined_up(t, axis, dir, z) {
+                    Phase::Push { leg, dir }
+                } else if t.ee[2] > z + CLEARANCE / 2.0 {
+                    Phase::Above { leg }
+                } else {
+                    Phase::Retreat {
+                        leg,
+                        dir: 0.0,
+                        from: t.ee,
+                        next: leg,
+                    }
+                }
+            }
+        };
+    }
+
     pub fn phase_name(&self) -> &'static str {
         match self.phase {
             Phase::Plan => "plan",
@@ -121,14 +203,7 @@ impl Push {
             let z = grip_height(t.obj);
             match self.phase {
                 Phase::Plan => {
-                    self.order = match t.other {
-                        Some(other)
-                            if !clear_plan(t, other, [0, 1]) && clear_plan(t, other, [1, 0]) =>
-                        {
-                            [1, 0]
-                        }
-                        _ => [0, 1],
-                    };
+                    self.order = plan(t);
                     self.phase = Phase::Above { leg: 0 };
                 }
                 Phase::Above { leg } => {
@@ -162,6 +237,7 @@ impl Push {
                                 leg,
                                 dir,
                                 from: t.ee,
+                                next: leg + 1,
                             },
                             None => Phase::Done,
                         };
@@ -173,11 +249,16 @@ impl Push {
                     target[axis] = t.goal[axis] - dir * (CUBE_HALF + CLOSED_HALF[axis]);
                     return capped(toward(target, t.ee, Gripper::Close), PUSH_SPEED);
                 }
-                Phase::Retreat { leg, dir, from } => {
+                Phase::Retreat {
+                    leg,
+                    dir,
+                    from,
+                    next,
+                } => {
                     let mut target = [from[0], from[1], z + CLEARANCE];
                     target[self.order[leg]] -= dir * RETREAT;
                     if norm(sub(target, t.ee)) < WAYPOINT_TOL {
-                        self.phase = Phase::Above { leg: leg + 1 };
+                        self.phase = Phase::Above { leg: next };
                         continue;
                     }
                     return toward(target, t.ee, Gripper::Close);

@@ -1,4 +1,4 @@
-//! A Fetch-like arm from primitive geoms with the Fetch's kinematics (facts §2).
+//! A Fetch-like arm from primitive geoms with the Fetch's kinematics (docs/scene.md, Robot).
 //!
 //! The arm has no joint actuators: as in Gym's Fetch tasks a mocap body, welded to
 //! `gripper_link`, drags the gripper and the joints follow. Links are gravity compensated so the
@@ -15,8 +15,8 @@ const BLUE: &str = "0.09 0.42 0.72 1";
 const WHITE: &str = "0.82 0.82 0.80 1";
 const DARK: &str = "0.12 0.12 0.13 1";
 
-/// Finger actuator gain (facts §2) and the weld's stiffness: a 10 ms time constant lets the
-/// gripper cover most of a 5 cm command within one 40 ms control step.
+/// Finger actuator gain (docs/scene.md, Robot) and the weld's stiffness: a 10 ms time constant
+/// lets the gripper cover most of a 5 cm command within one 40 ms control step.
 const FINGER_KP: f64 = 30000.0;
 const WELD_SOLREF: &str = "0.015 1";
 
@@ -144,7 +144,7 @@ pub fn equality() -> String {
     )
 }
 
-/// Position actuators on the two fingers (facts §2).
+/// Position actuators on the two fingers (docs/scene.md, Robot).
 pub fn actuators() -> String {
     format!(
         r#"    <position name="r_finger" joint="r_gripper_finger_joint" kp="{FINGER_KP}" ctrlrange="0 0.2"/>

@@ -1,4 +1,4 @@
-//! Floor, walls, table, light and camera (facts §1).
+//! Floor, walls, table, light and camera (docs/scene.md, Scene).
 
 use super::v3;
 use crate::geometry::*;

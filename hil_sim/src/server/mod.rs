@@ -23,6 +23,7 @@
 //! Setup (scene, renderer, ports, target image) happens before an episode's first frame; the
 //! step loop only renders, publishes, polls and steps.
 
+mod error;
 mod gate;
 mod target;
 
@@ -35,13 +36,15 @@ use serde::{Deserialize, Serialize};
 
 use crate::camera::Camera;
 use crate::control::{Action, CONTROL_DT};
-use crate::error::{Result, SimError};
 use crate::layout::{EpisodeSpec, TaskSpec};
 use crate::metrics::{EpisodeResult, MetricTracker, Report, Tally};
 use crate::rng::derive_seed;
 use crate::scenario::{Scenario, Skill};
 use crate::sim::{Sim, Truth};
+pub use error::ServeError;
 use gate::{Counters, Gate, Verdict};
+
+type Result<T, E = ServeError> = std::result::Result<T, E>;
 
 /// How the simulation paces itself against the controller.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
@@ -60,7 +63,7 @@ pub struct ServeConfig {
     pub res: Option<usize>,
     pub steps: u32,
     /// Service-name prefix ([`ServiceNames::new`]).
-    pub instance: String,
+    pub prefix: String,
     /// realtime: stop the arm after this long without a valid command.
     pub stop_after: Duration,
     /// lockstep: abort the episode after this long without a valid command; both modes: how
@@ -92,6 +95,8 @@ pub struct StepView<'a> {
     pub res: usize,
     /// The frame sent for this step (res x res RGB, row 0 = top).
     pub rgb: &'a [u8],
+    /// The joint angles sent with it.
+    pub joints: [f32; N_JOINTS],
     /// The episode's target image, same layout.
     pub target: &'a [u8],
     /// Ground truth at the frame's capture.
@@ -104,6 +109,11 @@ pub struct StepView<'a> {
 pub trait Observer {
     /// Every served state, before its command is applied. Must be quick in realtime mode.
     fn step(&mut self, _view: &StepView) {}
+    /// The command about to be applied for the state last shown to [`Observer::step`]; the
+    /// one returned is applied instead (DAgger collection mixes in the expert's).
+    fn execute(&mut self, commanded: Action) -> Action {
+        commanded
+    }
     /// After each episode (the `index`-th of the list); an error ends the run.
     fn episode_done(&mut self, _index: usize, _episode: &ServedEpisode) -> Result<()> {
         Ok(())
@@ -199,7 +209,7 @@ impl ServeSummary {
 #[derive(Debug)]
 pub struct Served {
     pub summary: ServeSummary,
-    pub error: Option<SimError>,
+    pub error: Option<ServeError>,
 }
 
 /// `count` episodes with layout and task drawn from `derive_seed(seed, [k])`, k = 0 .. count.
@@ -264,13 +274,13 @@ impl Link {
         while let Some(s) = self.ports.controller_status.receive() {
             self.heard_ns = mono_ns();
             if s.state == controller_state::SHUTDOWN {
-                return Err(SimError::ControllerShutdown);
+                return Err(ServeError::ControllerShutdown);
             }
             if s.res != 0 {
                 match self.res {
                     None => self.res = Some(s.res as usize),
                     Some(res) if res != s.res as usize => {
-                        return Err(SimError::ControllerResolution {
+                        return Err(ServeError::ControllerResolution {
                             controller: s.res as usize,
                             robot: res,
                         })
@@ -282,7 +292,7 @@ impl Link {
         }
         let now = mono_ns();
         if self.heard_ns != 0 && now - self.heard_ns > self.heartbeat_timeout_ns {
-            return Err(SimError::ControllerSilent {
+            return Err(ServeError::ControllerSilent {
                 ms: (now - self.heard_ns) / 1_000_000,
             });
         }
@@ -296,7 +306,7 @@ impl Link {
     /// Sleeps one poll interval, then [`Link::watch`]es.
     fn pause(&mut self, observer: &mut dyn Observer) -> Result<()> {
         if !self.bus.wait(POLL) {
-            return Err(SimError::Interrupted);
+            return Err(ServeError::Interrupted);
         }
         self.watch(observer)
     }
@@ -338,7 +348,7 @@ impl Server {
     /// a renderer at the agreed resolution.
     fn connect(cfg: &ServeConfig, observer: &mut dyn Observer) -> Result<Server> {
         let bus = Bus::new(&format!("hil_sim-{}", std::process::id()))?;
-        let ports = bus.robot_ports(&ServiceNames::new(&cfg.instance))?;
+        let ports = bus.robot_ports(&ServiceNames::new(&cfg.prefix))?;
         let mut link = Link {
             bus,
             ports,
@@ -348,17 +358,17 @@ impl Server {
             acked: None,
             checked_ns: 0,
         };
-        eprintln!("hil_sim: waiting for the controller on '{}'", cfg.instance);
+        log::info!("waiting for the controller on '{}'", cfg.prefix);
         let start = mono_ns();
         while !link.await_controller(None, cfg.command_timeout, observer)? {
             let waited = Duration::from_nanos(mono_ns() - start);
             if cfg.connect_timeout.is_some_and(|limit| waited >= limit) {
-                return Err(SimError::NoController {
-                    instance: cfg.instance.clone(),
+                return Err(ServeError::NoController {
+                    prefix: cfg.prefix.clone(),
                     ms: waited.as_millis() as u64,
                 });
             }
-            eprintln!("hil_sim: no controller heartbeat yet on '{}'", cfg.instance);
+            log::info!("no controller heartbeat yet on '{}'", cfg.prefix);
         }
         let res = link
             .res
@@ -406,7 +416,7 @@ impl Server {
                 };
             })
             .map(|_| ())
-            .map_err(SimError::Publish)
+            .map_err(ServeError::Publish)
     }
 
     /// Runs one episode end to end; `index` is its position in the served list.
@@ -433,14 +443,12 @@ impl Server {
                 t.res = res as u16;
                 t.target_pixels_mut().copy_from_slice(&target);
             })
-            .map_err(SimError::Publish)?;
+            .map_err(ServeError::Publish)?;
         if !self
             .link
             .await_controller(Some(episode), cfg.command_timeout, observer)?
         {
-            eprintln!(
-                "hil_sim: the controller has not acknowledged episode {episode}; starting anyway"
-            );
+            log::warn!("the controller has not acknowledged episode {episode}; starting anyway");
         }
 
         let mut gate = Gate::default();
@@ -477,7 +485,7 @@ impl Server {
                     o.joints = joints;
                     o.pixels_mut().copy_from_slice(rgb);
                 })
-                .map_err(SimError::Publish)?;
+                .map_err(ServeError::Publish)?;
 
             let deadline = match cfg.mode {
                 Mode::Lockstep => capture + cfg.command_timeout.as_nanos() as u64,
@@ -513,6 +521,7 @@ impl Server {
                 steps: cfg.steps,
                 res,
                 rgb,
+                joints,
                 target: &target,
                 truth,
                 command: current.map(|(_, cmd)| cmd),
@@ -541,6 +550,7 @@ impl Server {
                     }
                 }
             };
+            let action = observer.execute(action);
             self.sim.step(&action);
             steps_done = step + 1;
             // A command that came at once skipped the waiting (and its watching) above.

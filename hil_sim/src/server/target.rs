@@ -3,12 +3,16 @@
 //! the recorder stores it (frame 99 of 100), since the controller was trained on those.
 
 use crate::camera::Camera;
-use crate::episode::{run_expert, ActionNoise, RECORD_STEPS};
-use crate::error::Result;
+use crate::episode::{run_expert, RECORD_STEPS};
 use crate::layout::EpisodeSpec;
-use crate::sim::Sim;
+use crate::noise::ActionNoise;
+use crate::sim::{Sim, SimError};
 
-pub fn target_image(side: &mut Sim, cam: &mut Camera, spec: &EpisodeSpec) -> Result<Vec<u8>> {
+pub fn target_image(
+    side: &mut Sim,
+    cam: &mut Camera,
+    spec: &EpisodeSpec,
+) -> Result<Vec<u8>, SimError> {
     let mut frame = Vec::new();
     run_expert(
         side,
@@ -19,7 +23,7 @@ pub fn target_image(side: &mut Sim, cam: &mut Camera, spec: &EpisodeSpec) -> Res
             if step + 1 == RECORD_STEPS {
                 frame = cam.render(sim)?.to_vec();
             }
-            Ok(())
+            Ok::<(), SimError>(())
         },
     )?;
     Ok(frame)

@@ -1,0 +1,145 @@
+//! The relabelling expert (`Expert::relabel`, used for on-policy data as in DAgger) must give
+//! the right command from states it did not drive into: mid-episode states reached by a poor
+//! policy (the expert under heavy execution noise, or random commands), handed over at a
+//! random step. From there it must still complete the task, wherever the task is still
+//! possible: states with the object thrown off the table or out of the arm's reach (beyond
+//! the spawn area) are counted apart, not handed over.
+
+use hil_sim::control::{Action, Gripper};
+use hil_sim::expert::Expert;
+use hil_sim::geometry::{SPAWN_X, SPAWN_Y, TABLE_Z};
+use hil_sim::layout::EpisodeSpec;
+use hil_sim::metrics::MetricTracker;
+use hil_sim::noise::ActionNoise;
+use hil_sim::rng::{derive_seed, SplitMix64};
+use hil_sim::scenario::Scenario;
+use hil_sim::sim::Sim;
+
+/// Steps of an evaluation episode, as the controller gets them.
+const STEPS: u32 = 200;
+
+/// How a poor policy drives the first `hand_over` steps.
+#[derive(Debug, Clone, Copy)]
+enum Poor {
+    /// The expert with large execution noise in every phase.
+    NoisyExpert,
+    /// Random moves and gripper commands.
+    Random,
+}
+
+/// How far outside the spawn area an object still counts as within the task's reach.
+const AREA_MARGIN: f64 = 0.03;
+
+/// Drives `spec` with `poor` for `hand_over` steps, then with the relabelling expert to the
+/// end; returns whether the task succeeded, or `None` if the poor policy left the object
+/// where no task can go on (off the table, out of the area the arm works in).
+fn handed_over(sim: &mut Sim, spec: &EpisodeSpec, poor: Poor, hand_over: u32) -> Option<bool> {
+    sim.reset(spec);
+    let mut rng = SplitMix64::new(derive_seed(spec.seed, &[0x9001]));
+    let noise = ActionNoise::new(1.0, 0.7)
+        .unwrap()
+        .with_contact(0.5)
+        .unwrap();
+    let mut driver = Expert::new(sim.kit());
+    let mut metrics = MetricTracker::default();
+    for _ in 0..hand_over {
+        let t = sim.truth();
+        metrics.update(&t);
+        let action = match poor {
+            Poor::NoisyExpert => {
+                let a = driver.act(&t);
+                noise.perturb(a, driver.in_transit(), &mut rng)
+            }
+            Poor::Random => {
+                let grip = [Gripper::Close, Gripper::NoOp, Gripper::Open][rng.below(3) as usize];
+                Action::new([0; 3].map(|_| rng.uniform(-1.0, 1.0)), grip)
+            }
+        };
+        sim.step(&action);
+    }
+    let obj = sim.truth().obj;
+    let inside = |v: f64, [lo, hi]: [f64; 2]| v > lo - AREA_MARGIN && v < hi + AREA_MARGIN;
+    if !(inside(obj[0], SPAWN_X) && inside(obj[1], SPAWN_Y) && obj[2] > TABLE_Z) {
+        return None;
+    }
+    let mut expert = Expert::new(sim.kit());
+    for _ in hand_over..STEPS {
+        let t = sim.truth();
+        metrics.update(&t);
+        let a = expert.relabel(&t);
+        sim.step(&a);
+    }
+    metrics.update(&sim.truth());
+    Some(metrics.result().goal)
+}
+
+/// Hands `episodes` possible states over; returns the successes, the failures and how many
+/// drawn states were impossible.
+fn success_rate(scenario: Scenario, episodes: u64) -> (u64, Vec<String>, u64) {
+    let mut sim = Sim::new(scenario).unwrap();
+    let (mut ok, mut failed, mut impossible) = (0, Vec::new(), 0);
+    let mut k = 0;
+    while ok + (failed.len() as u64) < episodes {
+        let spec = EpisodeSpec::from_seed(scenario, derive_seed(11, &[k]));
+        let mut rng = SplitMix64::new(derive_seed(spec.seed, &[0x4a]));
+        let poor = if k % 2 == 0 {
+            Poor::NoisyExpert
+        } else {
+            Poor::Random
+        };
+        let hand_over = 5 + rng.below(55) as u32;
+        match handed_over(&mut sim, &spec, poor, hand_over) {
+            Some(true) => ok += 1,
+            Some(false) => failed.push(format!(
+                "episode {k} ({poor:?}, hand-over at step {hand_over})"
+            )),
+            None => impossible += 1,
+        }
+        k += 1;
+    }
+    (ok, failed, impossible)
+}
+
+fn check(scenario: Scenario) {
+    let episodes = 100;
+    let (ok, failed, impossible) = success_rate(scenario, episodes);
+    eprintln!(
+        "{scenario}: relabelling expert completed {ok} of {episodes} ({impossible} drawn states \
+         left the object out of reach and were not handed over); failed: {failed:?}"
+    );
+    assert!(
+        ok * 100 >= 99 * episodes,
+        "{scenario}: {ok} of {episodes} completed (need >= 99 %); failed: {failed:?}"
+    );
+}
+
+#[test]
+fn relabelling_expert_completes_pick_and_place_from_poor_policy_states() {
+    check(Scenario::Goal2Cube2Pick);
+}
+
+#[test]
+fn relabelling_expert_completes_pushing_from_poor_policy_states() {
+    check(Scenario::Goal2Cube2Push);
+}
+
+#[test]
+fn relabelling_from_the_experts_own_states_succeeds_like_the_expert() {
+    for scenario in [Scenario::Goal2Cube2Pick, Scenario::Goal2Cube2Push] {
+        let mut sim = Sim::new(scenario).unwrap();
+        for k in 0..10 {
+            let spec = EpisodeSpec::from_seed(scenario, derive_seed(5, &[k]));
+            sim.reset(&spec);
+            let mut expert = Expert::new(sim.kit());
+            let mut metrics = MetricTracker::default();
+            for _ in 0..100 {
+                let t = sim.truth();
+                metrics.update(&t);
+                let a = expert.relabel(&t);
+                sim.step(&a);
+            }
+            metrics.update(&sim.truth());
+            assert!(metrics.result().goal, "{scenario} episode {k}");
+        }
+    }
+}
