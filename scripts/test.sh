@@ -7,4 +7,6 @@ cd "$ROOT"
 
 bash scripts/setup.sh
 cargo test --workspace --locked
+# The benchmark is a bench target, which cargo test does not build: keep it compiling.
+cargo build --workspace --locked --benches
 python3 -m pytest models/tests

@@ -39,7 +39,7 @@ use geeco::engine::Engine;
 use geeco::ipc::{Bus, IpcError};
 use geeco::policy::{ModelError, Variant};
 use machine::{fmt_opt, load_average, Peak};
-use timing::{BenchResult, Stats};
+use timing::BenchResult;
 
 /// Times one GEECO control step on one pinned core: random-weight models of the paper's
 /// architecture (GEECO-F, -D, -R at 64, 128, 256 px), inference alone and the whole tick over
