@@ -62,6 +62,22 @@ pub enum DatasetError {
         expected: String,
         found: String,
     },
+    #[error("{path}: {reason}")]
+    Entries { path: PathBuf, reason: String },
+    #[error("{path}: {what} holds {value} at step {step} (expected {expected})")]
+    Value {
+        path: PathBuf,
+        what: &'static str,
+        step: usize,
+        value: String,
+        expected: &'static str,
+    },
+    #[error("{path}: recorded for scenario '{found}', meta.json says '{expected}'")]
+    Scenario {
+        path: PathBuf,
+        expected: String,
+        found: String,
+    },
     #[error("{dir} holds a dataset of {found}, this run asks for {expected}: use another folder")]
     Mismatch {
         dir: PathBuf,
@@ -196,7 +212,33 @@ impl Meta {
                 version: meta.version,
             });
         }
+        meta.check_entries(&path)?;
         Ok(meta)
+    }
+
+    /// Each episode listed once, at the one file name its index has (which also keeps every
+    /// file inside the folder: no entry can point at another episode's file or at `..`).
+    fn check_entries(&self, path: &Path) -> Result<(), DatasetError> {
+        let mut seen = std::collections::HashSet::new();
+        for e in &self.episodes {
+            let reason = if !seen.insert(e.index) {
+                format!("episode {} is listed twice", e.index)
+            } else if e.file != episode_file(e.index) {
+                format!(
+                    "episode {} names the file '{}', expected '{}'",
+                    e.index,
+                    e.file,
+                    episode_file(e.index)
+                )
+            } else {
+                continue;
+            };
+            return Err(DatasetError::Entries {
+                path: path.to_path_buf(),
+                reason,
+            });
+        }
+        Ok(())
     }
 
     /// Writes `DIR/meta.json` atomically (temporary file, then rename), so an interrupted run
@@ -383,13 +425,14 @@ pub fn read_episode(
         path: path.clone(),
         source,
     })?;
+    check_header_scenario(&bytes, &path, &meta.scenario)?;
     let (t, r) = (meta.steps as usize, meta.res);
     let rgb = tensor(&st, &path, "rgb", Dtype::U8, &[t, r, r, 3])?.to_vec();
     let grip_class = tensor(&st, &path, "grip_class", Dtype::I64, &[t])?
         .chunks_exact(8)
         .map(|b| i64::from_le_bytes(b.try_into().expect("8 bytes")))
         .collect();
-    Ok(EpisodeData {
+    let data = EpisodeData {
         steps: t,
         res: r,
         rgb,
@@ -402,7 +445,72 @@ pub fn read_episode(
         finger: rows(tensor(&st, &path, "finger", Dtype::F32, &[t, 2])?),
         target: optional(&st, &path, "target", Dtype::U8, &[r, r, 3])?.map(<[u8]>::to_vec),
         executed: optional(&st, &path, "executed", Dtype::F32, &[t, 4])?.map(rows),
-    })
+    };
+    check_values(&data, &path)?;
+    Ok(data)
+}
+
+/// The values a reader must refuse, the same rules as the Python loader's: every float
+/// finite, every gripper class 0, 1 or 2.
+fn check_values(d: &EpisodeData, path: &Path) -> Result<(), DatasetError> {
+    let bad = |what, step, value: String, expected| DatasetError::Value {
+        path: path.to_path_buf(),
+        what,
+        step,
+        value,
+        expected,
+    };
+    let rows: [(&'static str, Vec<&[f32]>); 6] = [
+        ("joints", d.joints.iter().map(|r| &r[..]).collect()),
+        ("cmd", d.cmd.iter().map(|r| &r[..]).collect()),
+        ("ee", d.ee.iter().map(|r| &r[..]).collect()),
+        ("obj", d.obj.iter().map(|r| &r[..]).collect()),
+        ("goal", d.goal.iter().map(|r| &r[..]).collect()),
+        ("finger", d.finger.iter().map(|r| &r[..]).collect()),
+    ];
+    for (what, rows) in rows {
+        if let Some((step, row)) = rows
+            .iter()
+            .enumerate()
+            .find(|(_, r)| r.iter().any(|v| !v.is_finite()))
+        {
+            return Err(bad(what, step, format!("{row:?}"), "finite values"));
+        }
+    }
+    if let Some((step, g)) = d
+        .grip_class
+        .iter()
+        .enumerate()
+        .find(|(_, g)| !(0..=2).contains(*g))
+    {
+        return Err(bad("grip_class", step, g.to_string(), "0, 1 or 2"));
+    }
+    Ok(())
+}
+
+/// The scenario the file's header names, against meta.json's. The header is one key,
+/// `geeco_episode` (a JSON object), or in older recordings a plain `scenario` key.
+fn check_header_scenario(bytes: &[u8], path: &Path, expected: &str) -> Result<(), DatasetError> {
+    let Ok((_, header)) = SafeTensors::read_metadata(bytes) else {
+        return Ok(()); // a broken header fails the tensor checks with its own reason
+    };
+    let Some(map) = header.metadata() else {
+        return Ok(());
+    };
+    let found = match map.get("geeco_episode") {
+        Some(json) => serde_json::from_str::<serde_json::Value>(json)
+            .ok()
+            .and_then(|v| v["scenario"].as_str().map(str::to_owned)),
+        None => map.get("scenario").cloned(),
+    };
+    match found {
+        Some(found) if found != expected => Err(DatasetError::Scenario {
+            path: path.to_path_buf(),
+            expected: expected.into(),
+            found,
+        }),
+        _ => Ok(()),
+    }
 }
 
 /// Outcome of verifying a whole dataset.

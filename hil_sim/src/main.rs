@@ -91,7 +91,8 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
-    /// Check every episode of a dataset (size, SHA-256, tensors); exits 1 if any is bad.
+    /// Check every episode of a dataset (meta.json entries, size, SHA-256, tensors, values);
+    /// exits 1 if any is bad or the dataset lists none.
     Verify { dir: PathBuf },
     /// Render one camera frame of a scenario to a PNG file.
     Snapshot {
@@ -268,6 +269,10 @@ fn run_bench(scenario: Scenario, frames: u32, record_episodes: u64) -> Result<()
 
 fn run_verify(dir: PathBuf) -> Result<bool> {
     let v = verify(&dir)?;
+    if v.meta.episodes.is_empty() {
+        log::error!("{}: the dataset lists no episodes", dir.display());
+        return Ok(false);
+    }
     for (index, err) in &v.bad {
         log::warn!("episode {index}: {err}");
     }

@@ -89,6 +89,17 @@ def load_meta(root: str) -> dict:
         raise ValueError(f"{root}/meta.json: format {meta.get('format')!r} is not 'geeco-demos'")
     if int(meta.get("version", 0)) != 1:
         raise ValueError(f"{root}/meta.json: unsupported version {meta.get('version')!r}")
+    # Each episode once, at the one file name its index has (the rules of hil_sim's reader):
+    # no entry may point at another episode's file or outside the folder.
+    seen = set()
+    for e in meta.get("episodes", []):
+        if e["index"] in seen:
+            raise ValueError(f"{root}/meta.json: episode {e['index']} is listed twice")
+        seen.add(e["index"])
+        want = f"episodes/ep_{e['index']:06d}.safetensors"
+        if e["file"] != want:
+            raise ValueError(f"{root}/meta.json: episode {e['index']} names the file "
+                             f"{e['file']!r}, expected {want!r}")
     return meta
 
 
@@ -127,7 +138,21 @@ def dataset_id(root, meta: dict | None = None) -> str:
             f"r{meta.get('res', '?')}:n{len(meta.get('episodes', []))}:{h}")
 
 
-def read_episode(root: str, entry: dict, res: int, steps: int | None = None) -> dict:
+def header_scenario(raw: bytes) -> str | None:
+    """The scenario an episode file's header names, if any (``geeco_episode`` JSON, or an older
+    file's ``scenario`` key)."""
+    try:
+        n = int.from_bytes(raw[:8], "little")
+        meta = json.loads(raw[8:8 + n]).get("__metadata__") or {}
+        if "geeco_episode" in meta:
+            return json.loads(meta["geeco_episode"]).get("scenario")
+        return meta.get("scenario")
+    except (ValueError, AttributeError):
+        return None  # a broken header fails the tensor checks with its own reason
+
+
+def read_episode(root: str, entry: dict, res: int, steps: int | None = None,
+                 scenario: str | None = None) -> dict:
     """Read, verify and parse one episode file. Raises CorruptEpisode with the reason."""
     from safetensors.numpy import load as st_load
 
@@ -145,6 +170,9 @@ def read_episode(root: str, entry: dict, res: int, steps: int | None = None) -> 
             raise CorruptEpisode(f"{path}: sha256 {digest[:16]}... does not match meta.json")
     else:
         raise CorruptEpisode(f"{path}: meta.json entry has no sha256")
+    found = header_scenario(raw)
+    if scenario is not None and found is not None and found != scenario:
+        raise CorruptEpisode(f"{path}: recorded for scenario {found!r}, meta.json says {scenario!r}")
     try:
         tensors = st_load(raw)
     except Exception as e:  # safetensors raises its own error type
@@ -169,7 +197,7 @@ def read_episode(root: str, entry: dict, res: int, steps: int | None = None) -> 
         if name in tensors and (tensors[name].dtype != dt or tensors[name].shape != shape):
             raise CorruptEpisode(f"{path}: {name} is {tensors[name].dtype} {tensors[name].shape}, "
                                  f"expected {np.dtype(dt)} {shape}")
-    for name in ("joints", "cmd", "ee", "obj"):
+    for name in ("joints", "cmd", "ee", "obj", "goal", "finger"):
         if not np.all(np.isfinite(tensors[name])):
             raise CorruptEpisode(f"{path}: {name} holds NaN or inf")
     if tensors["grip_class"].min() < 0 or tensors["grip_class"].max() > 2:
@@ -215,7 +243,7 @@ class DemoDataset:
         self.entries = []
         for r, e in entries:
             try:
-                eps.append(read_episode(r, e, self.res, steps))
+                eps.append(read_episode(r, e, self.res, steps, self.meta.get("scenario")))
                 self.entries.append(e)
             except CorruptEpisode as err:
                 log.warning("skipping episode %s: %s", e.get("index"), err)
