@@ -368,11 +368,20 @@ fn run(cli: Cli) -> Result<bool> {
             };
             let served = serve(&cfg, &random_specs(scenario, seed, episodes), &mut ());
             served.summary.print();
+            let requested = episodes as usize;
             if let Some(path) = report {
-                write_json(&path, &served.summary.report(seed))?;
+                let r = served
+                    .summary
+                    .report(seed, requested, served.error.as_ref());
+                write_json(&path, &r)?;
             }
             if let Some(e) = served.error {
                 return Err(e.into());
+            }
+            // An aborted episode (lockstep: no command in time) fails the run.
+            if !served.summary.complete(requested) {
+                log::error!("not every episode ran to its end (see the aborted ones above)");
+                return Ok(false);
             }
         }
         Command::Eval(args) => return run_eval(&args),

@@ -210,3 +210,60 @@ fn realtime_counts_missing_commands_and_stops_the_arm() {
     assert_eq!(e.rejected, 0);
     assert_eq!(seen.frames, 25);
 }
+
+/// A run that ends on an error mid-episode (here the controller falls silent after five
+/// commands) still reports that episode, aborted with the steps it ran, and tells the
+/// controller it was aborted; the JSON report says the run is not complete and why.
+#[test]
+fn a_run_broken_off_mid_episode_reports_the_episode_aborted() {
+    let instance = format!("hil_sim_test_broken_{}", std::process::id());
+    let cfg = ServeConfig {
+        heartbeat_timeout: Duration::from_millis(500),
+        ..config(&instance, Mode::Lockstep, 50)
+    };
+    let server = thread::spawn(move || serve(&cfg, &random_specs(cfg.scenario, SEED, 2), &mut ()));
+    let bus = Bus::new(&format!("test-ctrl-broken-{}", std::process::id())).unwrap();
+    let mut ports = bus.controller_ports(&ServiceNames::new(&instance)).unwrap();
+    let (mut episode, mut answered, mut aborted_status) = (0, 0u32, None);
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(60) && aborted_status.is_none() {
+        if answered < 5 {
+            heartbeat(&mut ports, episode);
+        }
+        while let Some(t) = ports.tasks.receive() {
+            episode = t.episode;
+            heartbeat(&mut ports, episode);
+        }
+        while let Some(o) = ports.observations.receive() {
+            if answered < 5 {
+                let header = o.header;
+                ports
+                    .commands
+                    .publish_with(|c| {
+                        c.episode = episode;
+                        c.answers_seq = header.seq;
+                        c.step = o.step;
+                    })
+                    .unwrap();
+                answered += 1;
+            }
+        }
+        while let Some(s) = ports.episode_status.receive() {
+            if s.state == episode_state::ABORTED {
+                aborted_status = Some((s.episode, s.steps_done));
+            }
+        }
+        thread::sleep(Duration::from_micros(300));
+    }
+    let served = server.join().unwrap();
+    let error = served.error.expect("the silence ends the run");
+    assert!(error.to_string().contains("no heartbeat"), "{error}");
+    assert_eq!(served.summary.episodes.len(), 1);
+    let e = &served.summary.episodes[0];
+    assert!(e.aborted && e.steps_done == 5, "{e:?}");
+    assert_eq!(aborted_status, Some((e.episode, 5)));
+    let report = served.summary.report(SEED, 2, Some(&error));
+    assert_eq!(report["complete"], false);
+    assert!(report["failure"].as_str().unwrap().contains("no heartbeat"));
+    assert_eq!(report["requested"], 2);
+}

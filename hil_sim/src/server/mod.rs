@@ -168,15 +168,34 @@ impl ServeSummary {
         tally
     }
 
+    /// Whether every requested episode ran to its end.
+    pub fn complete(&self, requested: usize) -> bool {
+        self.episodes.len() == requested && self.episodes.iter().all(|e| !e.aborted)
+    }
+
     /// Rates over the finished (not aborted) episodes, as the evaluation report; `seed` is the
-    /// one the episodes were drawn from.
-    pub fn report(&self, seed: u64) -> serde_json::Value {
+    /// one the episodes were drawn from, `requested` how many were asked for, `error` what
+    /// ended the run early. `complete` and `failure` as in the evaluation report.
+    pub fn report(
+        &self,
+        seed: u64,
+        requested: usize,
+        error: Option<&ServeError>,
+    ) -> serde_json::Value {
         let report = Report::new(&self.scenario, seed, self.steps, self.skill, &self.tally());
         let mut v = serde_json::to_value(report).expect("report serialises");
         v["mode"] = serde_json::json!(self.mode);
         v["res"] = serde_json::json!(self.res);
         v["aborted"] = serde_json::json!(self.episodes.iter().filter(|e| e.aborted).count());
         v["episodes"] = serde_json::to_value(&self.episodes).expect("episodes serialise");
+        v["requested"] = serde_json::json!(requested);
+        v["complete"] = serde_json::json!(error.is_none() && self.complete(requested));
+        v["failure"] = match (error, self.episodes.iter().filter(|e| e.aborted).count()) {
+            (Some(e), _) => serde_json::json!(e.to_string()),
+            (None, 0) if self.episodes.len() == requested => serde_json::Value::Null,
+            (None, 0) => serde_json::json!("not every episode was served"),
+            (None, n) => serde_json::json!(format!("{n} episode(s) aborted")),
+        };
         v
     }
 
@@ -245,7 +264,13 @@ fn serve_into(
     summary.res = server.cam.res();
     let base = mono_ns();
     for (index, spec) in specs.iter().enumerate() {
-        let episode = server.episode(base + index as u64 + 1, index, spec, observer)?;
+        let episode = match server.episode(base + index as u64 + 1, index, spec, observer) {
+            Ok(e) => e,
+            Err(e) => {
+                summary.episodes.extend(server.abandon());
+                return Err(e);
+            }
+        };
         summary.episodes.push(episode);
         observer.episode_done(index, summary.episodes.last().expect("just pushed"))?;
     }
@@ -341,6 +366,48 @@ struct Server {
     sim: Sim,
     side: Sim,
     cam: Camera,
+    /// The episode being served, as of its last step; `None` between episodes.
+    progress: Option<Progress>,
+}
+
+/// What is known of an episode so far: kept current every step, so that a run that breaks
+/// off still reports the episode in progress (aborted) and tells the controller so.
+#[derive(Debug, Clone, Copy)]
+struct Progress {
+    episode: u64,
+    seed: u64,
+    task: TaskSpec,
+    steps_done: u32,
+    aborted: bool,
+    result: EpisodeResult,
+    counters: Counters,
+    stopped_steps: u32,
+    answered: u32,
+    loop_sum: f64,
+    loop_max: f64,
+}
+
+impl Progress {
+    fn served(&self) -> ServedEpisode {
+        ServedEpisode {
+            episode: self.episode,
+            seed: self.seed,
+            task: self.task,
+            steps_done: self.steps_done,
+            aborted: self.aborted,
+            result: self.result,
+            late: self.counters.late,
+            missing: self.counters.missing,
+            rejected: self.counters.rejected,
+            stopped_steps: self.stopped_steps,
+            loop_ms_mean: if self.answered > 0 {
+                self.loop_sum / self.answered as f64
+            } else {
+                0.0
+            },
+            loop_ms_max: self.loop_max,
+        }
+    }
 }
 
 impl Server {
@@ -382,7 +449,29 @@ impl Server {
             sim,
             side,
             cam,
+            progress: None,
         })
+    }
+
+    /// The run broke off during an episode: reports it ABORTED to the controller (best
+    /// effort: the bus may be what failed) and returns it as served so far.
+    fn abandon(&mut self) -> Option<ServedEpisode> {
+        let mut p = self.progress.take()?;
+        p.aborted = true;
+        let status = self.publish_status(
+            p.episode,
+            episode_state::ABORTED,
+            p.steps_done,
+            &p.result,
+            &p.counters,
+        );
+        if let Err(e) = status {
+            log::warn!(
+                "could not tell the controller that episode {} was aborted: {e}",
+                p.episode
+            );
+        }
+        Some(p.served())
     }
 
     fn publish_status(
@@ -553,6 +642,19 @@ impl Server {
             let action = observer.execute(action);
             self.sim.step(&action);
             steps_done = step + 1;
+            self.progress = Some(Progress {
+                episode,
+                seed: spec.seed,
+                task: spec.task,
+                steps_done,
+                aborted,
+                result: metrics.result(),
+                counters: gate.counters,
+                stopped_steps,
+                answered,
+                loop_sum,
+                loop_max,
+            });
             // A command that came at once skipped the waiting (and its watching) above.
             self.link.watch(observer)?;
             if cfg.mode == Mode::Realtime {
@@ -568,23 +670,20 @@ impl Server {
             episode_state::FINISHED
         };
         self.publish_status(episode, state, steps_done, &result, &gate.counters)?;
-        Ok(ServedEpisode {
+        self.progress = None;
+        Ok(Progress {
             episode,
             seed: spec.seed,
             task: spec.task,
             steps_done,
             aborted,
             result,
-            late: gate.counters.late,
-            missing: gate.counters.missing,
-            rejected: gate.counters.rejected,
+            counters: gate.counters,
             stopped_steps,
-            loop_ms_mean: if answered > 0 {
-                loop_sum / answered as f64
-            } else {
-                0.0
-            },
-            loop_ms_max: loop_max,
-        })
+            answered,
+            loop_sum,
+            loop_max,
+        }
+        .served())
     }
 }
