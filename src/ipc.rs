@@ -29,6 +29,42 @@ pub enum IpcError {
     Service { name: String, reason: String },
     #[error("cannot create a port on service '{name}': {reason}")]
     Port { name: String, reason: String },
+    /// Shared memory would run out while the ports are mapped, and the first write past the
+    /// end would kill the process with SIGBUS; refused before anything is mapped.
+    #[error(
+        "{SHM_DIR} has {free} bytes free, these ports need about {need}: enlarge it \
+         (e.g. mount -o remount,size=64M {SHM_DIR}) or stop what fills it"
+    )]
+    SharedMemoryFull { need: u64, free: u64 },
+}
+
+/// Where iceoryx2 maps its segments on Linux (POSIX shared memory).
+pub const SHM_DIR: &str = "/dev/shm";
+/// Room kept free beyond the publishers' payload segments: service and port bookkeeping.
+const SHM_MARGIN: u64 = 1 << 20;
+
+/// Bytes a publisher of `T` maps: one chunk per sample any subscriber may hold (its queue
+/// plus one borrowed), the history, and one loan.
+fn publisher_bytes<T>(qos: Qos) -> u64 {
+    let chunks = qos.subscribers * (qos.buffer + 1) + qos.history + 1;
+    (core::mem::size_of::<T>() * chunks) as u64
+}
+
+/// Refuses to go on when `SHM_DIR` has less than `need` bytes (plus the margin) free. Where
+/// the folder cannot be queried, nothing is checked.
+fn check_shared_memory(need: u64) -> Result<(), IpcError> {
+    let path = std::ffi::CString::new(SHM_DIR).expect("no NUL in the path");
+    // SAFETY: statvfs writes into the zeroed struct we pass; the path is NUL-terminated.
+    let mut st: libc::statvfs = unsafe { core::mem::zeroed() };
+    if unsafe { libc::statvfs(path.as_ptr(), &mut st) } != 0 {
+        return Ok(());
+    }
+    let free = st.f_bavail as u64 * st.f_frsize as u64;
+    let need = need + SHM_MARGIN;
+    if free < need {
+        return Err(IpcError::SharedMemoryFull { need, free });
+    }
+    Ok(())
 }
 
 /// Failure to publish one message; `Copy` so the tick can count it without allocating.
@@ -227,6 +263,10 @@ impl Bus {
     }
 
     pub fn controller_ports(&self, names: &ServiceNames) -> Result<ControllerPorts, IpcError> {
+        check_shared_memory(
+            publisher_bytes::<Command>(COMMAND_QOS)
+                + publisher_bytes::<ControllerStatus>(STATUS_QOS),
+        )?;
         Ok(ControllerPorts {
             observations: self.subscriber(&names.observation, OBSERVATION_QOS)?,
             tasks: self.subscriber(&names.task, TASK_QOS)?,
@@ -237,6 +277,11 @@ impl Bus {
     }
 
     pub fn robot_ports(&self, names: &ServiceNames) -> Result<RobotPorts, IpcError> {
+        check_shared_memory(
+            publisher_bytes::<Observation>(OBSERVATION_QOS)
+                + publisher_bytes::<Task>(TASK_QOS)
+                + publisher_bytes::<EpisodeStatus>(STATUS_QOS),
+        )?;
         Ok(RobotPorts {
             observations: self.publisher(&names.observation, OBSERVATION_QOS)?,
             tasks: self.publisher(&names.task, TASK_QOS)?,

@@ -5,6 +5,7 @@
 //! logger thread turns them into `log` records. A full queue drops the event and counts it.
 
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
 use crossbeam_channel::{bounded, Receiver, Sender, TrySendError};
 
@@ -99,7 +100,74 @@ pub fn queue(capacity: usize) -> (Telemetry, Receiver<Event>) {
     (Telemetry { tx, dropped: 0 }, rx)
 }
 
+/// Lines per kind of warning in one window before the rest are only counted.
+const BURST: u32 = 5;
+/// Length of a rate-limit window.
+const WINDOW: Duration = Duration::from_secs(1);
+
+/// Rate limit for one kind of log line: a flood of bad frames (a robot publishing garbage at
+/// 25 Hz or faster) must not turn the log into the bottleneck or bury everything else.
+#[derive(Debug, Default)]
+struct Limiter {
+    window_start: Option<Duration>,
+    lines: u32,
+    suppressed: u64,
+}
+
+impl Limiter {
+    /// Whether a line at time `now` may be logged; when a new window opens after lines were
+    /// held back, also how many, for one summary line.
+    fn allow(&mut self, now: Duration) -> (bool, u64) {
+        let mut held = 0;
+        if self.window_start.is_none_or(|t| now >= t + WINDOW) {
+            self.window_start = Some(now);
+            self.lines = 0;
+            held = std::mem::take(&mut self.suppressed);
+        }
+        if self.lines < BURST {
+            self.lines += 1;
+            (true, held)
+        } else {
+            self.suppressed += 1;
+            (false, held)
+        }
+    }
+}
+
+/// One limiter per kind of warning.
+#[derive(Debug, Default)]
+struct Limiters {
+    task_rejected: Limiter,
+    frame_rejected: Limiter,
+    stale: Limiter,
+    deadline: Limiter,
+    infer: Limiter,
+}
+
+/// Logs `line()` unless `limiter` holds it back; first says how many were held back before.
+fn limited(
+    limiter: &mut Limiter,
+    start: Instant,
+    level: log::Level,
+    what: &str,
+    line: impl FnOnce() -> String,
+) {
+    let (allow, held) = limiter.allow(start.elapsed());
+    if held > 0 {
+        log::log!(
+            level,
+            "{held} more '{what}' lines were not logged in the last second"
+        );
+    }
+    if allow {
+        log::log!(level, "{}", line());
+    }
+}
+
 fn log_events(rx: Receiver<Event>) {
+    let start = Instant::now();
+    let mut lim = Limiters::default();
+    use log::Level::{Error, Warn};
     for e in rx {
         match e {
             Event::TaskStarted {
@@ -109,26 +177,59 @@ fn log_events(rx: Receiver<Event>) {
                 robot_restarted,
             } => {
                 if robot_restarted {
-                    log::info!("the robot's task sequence began again at 1: a restarted robot process");
+                    log::info!(
+                        "the robot's task sequence began again at 1: a restarted robot process"
+                    );
                 }
                 let name = crate::msg::Scenario::from_u32(scenario).map_or("?", |s| s.name());
                 log::info!("task started: episode {episode}, scenario {name}, seed {seed}");
             }
-            Event::TaskRejected { reason } => log::warn!("task rejected: {reason}"),
-            Event::FrameRejected { seq, reason } => log::warn!("frame {seq} rejected: {reason}"),
-            Event::StaleFrame { seq, age_ns } => {
-                log::warn!("frame {seq} is stale ({:.1} ms old on arrival), not acted on", age_ns as f64 / 1e6)
+            Event::TaskRejected { reason } => {
+                limited(&mut lim.task_rejected, start, Warn, "task rejected", || {
+                    format!("task rejected: {reason}")
+                })
             }
-            Event::DeadlineMiss { seq, latency_ns, policy } => log::warn!(
-                "deadline miss on frame {seq}: command ready {:.2} ms after capture, overrun policy {policy:?}",
-                latency_ns as f64 / 1e6
+            Event::FrameRejected { seq, reason } => limited(
+                &mut lim.frame_rejected,
+                start,
+                Warn,
+                "frame rejected",
+                || format!("frame {seq} rejected: {reason}"),
             ),
-            Event::InferFailed { seq, error } => log::error!("inference failed on frame {seq}: {error}"),
+            Event::StaleFrame { seq, age_ns } => {
+                limited(&mut lim.stale, start, Warn, "stale frame", || {
+                    format!(
+                        "frame {seq} is stale ({:.1} ms old on arrival), not acted on",
+                        age_ns as f64 / 1e6
+                    )
+                })
+            }
+            Event::DeadlineMiss {
+                seq,
+                latency_ns,
+                policy,
+            } => limited(&mut lim.deadline, start, Warn, "deadline miss", || {
+                format!(
+                        "deadline miss on frame {seq}: command ready {:.2} ms after capture, overrun policy {policy:?}",
+                        latency_ns as f64 / 1e6
+                    )
+            }),
+            Event::InferFailed { seq, error } => {
+                limited(&mut lim.infer, start, Error, "inference failed", || {
+                    format!("inference failed on frame {seq}: {error}")
+                })
+            }
             Event::PublishFailed { error } => log::error!("command not published: {error}"),
             Event::FramesStopped { episode, silent_ms } => {
-                log::warn!("episode {episode}: no frame for {silent_ms} ms; is the robot process alive?")
+                log::warn!(
+                    "episode {episode}: no frame for {silent_ms} ms; is the robot process alive?"
+                )
             }
-            Event::Progress { ticks, deadline_misses, last_latency_ns } => log::info!(
+            Event::Progress {
+                ticks,
+                deadline_misses,
+                last_latency_ns,
+            } => log::info!(
                 "{ticks} ticks, {deadline_misses} deadline misses, last latency {:.2} ms",
                 last_latency_ns as f64 / 1e6
             ),
@@ -139,6 +240,18 @@ fn log_events(rx: Receiver<Event>) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_flood_of_warnings_is_cut_to_a_burst_per_second_and_the_rest_counted() {
+        let mut l = Limiter::default();
+        let ms = Duration::from_millis;
+        // 200 bad frames in 800 ms: the first BURST are logged, the rest only counted.
+        let logged = (0..200).filter(|i| l.allow(ms(4 * i)).0).count();
+        assert_eq!(logged, BURST as usize);
+        // The next window logs again and reports how many were held back.
+        assert_eq!(l.allow(ms(1000)), (true, 200 - BURST as u64));
+        assert_eq!(l.allow(ms(1001)), (true, 0));
+    }
 
     #[test]
     fn a_full_queue_drops_and_counts_instead_of_blocking() {

@@ -391,3 +391,36 @@ fn a_restarted_robot_is_served_and_a_duplicate_task_is_refused() {
     drop(daemon);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A `/dev/shm` too small for the ports (a private 24 KB tmpfs in a mount namespace of its
+/// own) must give a message and exit 1, not kill the daemon with SIGBUS half-way through
+/// mapping. Needs root for `unshare -m`; as another user the case cannot be set up and the
+/// test says so and passes.
+#[test]
+fn a_too_small_dev_shm_is_refused_with_a_message() {
+    // SAFETY: plain syscall.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("not root: cannot make a private /dev/shm, case not run");
+        return;
+    }
+    let dir = workdir("shm");
+    let prefix = format!("geeco-test-{}-shm", std::process::id());
+    let daemon = start_daemon(&dir, &prefix, LOCKSTEP_LOOP);
+    drop(daemon); // only its config file is wanted
+    let script = format!(
+        "mount -t tmpfs -o size=24k tmpfs /dev/shm && exec {} run --config {}",
+        env!("CARGO_BIN_EXE_geeco"),
+        dir.join("daemon.toml").display()
+    );
+    let out = Proc::new("unshare")
+        .args(["-m", "sh", "-c", &script])
+        .output()
+        .expect("run unshare");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "no clean exit (signal?): {err}");
+    assert!(
+        err.contains("/dev/shm has") && err.contains("free"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -267,3 +267,30 @@ fn a_run_broken_off_mid_episode_reports_the_episode_aborted() {
     assert!(report["failure"].as_str().unwrap().contains("no heartbeat"));
     assert_eq!(report["requested"], 2);
 }
+
+/// The robot side of a too-small `/dev/shm` (see the daemon's test in tests/daemon_ipc.rs):
+/// `serve` exits 1 with a message instead of dying of SIGBUS. Needs root for `unshare -m`.
+#[test]
+fn a_too_small_dev_shm_is_refused_with_a_message() {
+    // SAFETY: plain syscall.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("not root: cannot make a private /dev/shm, case not run");
+        return;
+    }
+    let script = format!(
+        "mount -t tmpfs -o size=24k tmpfs /dev/shm && exec {} serve --scenario goal2cube2-pick \
+         --prefix hil_sim_test_shm_{} --episodes 1 --steps 5",
+        env!("CARGO_BIN_EXE_hil_sim"),
+        std::process::id()
+    );
+    let out = std::process::Command::new("unshare")
+        .args(["-m", "sh", "-c", &script])
+        .output()
+        .expect("run unshare");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "no clean exit (signal?): {err}");
+    assert!(
+        err.contains("/dev/shm has") && err.contains("free"),
+        "{err}"
+    );
+}
