@@ -33,6 +33,8 @@ pub struct Collect {
     pub out: PathBuf,
     /// Probability per step of executing the expert's command instead of the policy's.
     pub beta: f64,
+    /// Training layouts to pass over first (a later iteration can visit new ones).
+    pub first: u32,
 }
 
 /// The episode being collected.
@@ -99,20 +101,8 @@ impl Collector {
             beta: c.beta,
         });
         std::fs::create_dir_all(c.out.join(EPISODE_DIR)).map_err(io_err(&c.out))?;
-        let meta = if c.out.join(crate::dataset::META_FILE).exists() {
-            let found = Meta::load(&c.out)?;
-            if found.identity() != fresh.identity() {
-                return Err(DatasetError::Mismatch {
-                    dir: c.out.clone(),
-                    expected: fresh.identity(),
-                    found: found.identity(),
-                });
-            }
-            found
-        } else {
-            fresh.store(&c.out)?;
-            fresh
-        };
+        let meta = Meta::resume_or(&c.out, fresh)?;
+        meta.store(&c.out)?;
         Ok(Self {
             out: c.out.clone(),
             scenario,

@@ -241,6 +241,23 @@ impl Meta {
         Ok(())
     }
 
+    /// The metadata in `dir` if it describes the same dataset as `fresh` (a resume), `fresh` if
+    /// `dir` has none yet; any other dataset there is refused, naming both.
+    pub fn resume_or(dir: &Path, fresh: Meta) -> Result<Meta, DatasetError> {
+        if !dir.join(META_FILE).exists() {
+            return Ok(fresh);
+        }
+        let found = Meta::load(dir)?;
+        if found.identity() != fresh.identity() {
+            return Err(DatasetError::Mismatch {
+                dir: dir.to_path_buf(),
+                expected: fresh.identity(),
+                found: found.identity(),
+            });
+        }
+        Ok(found)
+    }
+
     /// Writes `DIR/meta.json` atomically (temporary file, then rename), so an interrupted run
     /// never leaves a half-written index behind.
     pub fn store(&self, dir: &Path) -> Result<(), DatasetError> {

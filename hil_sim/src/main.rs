@@ -171,9 +171,13 @@ enum Command {
         res: usize,
         #[arg(long, value_parser = parse_scenario)]
         scenario: Scenario,
-        /// Episodes: the first N training layouts of the dataset.
+        /// Episodes: N training layouts of the dataset, from the --first-th on.
         #[arg(long)]
         episodes: u32,
+        /// The first training layout to use (0-based): a later DAgger iteration can visit
+        /// layouts the earlier ones did not.
+        #[arg(long, default_value_t = 0)]
+        first: u32,
         /// The expert dataset's seed (`hil_sim record --seed`): its training layouts are used.
         #[arg(long, default_value_t = 7)]
         seed: u64,
@@ -392,6 +396,7 @@ fn run(cli: Cli) -> Result<bool> {
             episodes,
             seed,
             beta,
+            first,
             out,
             config,
             geeco,
@@ -399,7 +404,7 @@ fn run(cli: Cli) -> Result<bool> {
             let args = EvalArgs {
                 model,
                 scenario,
-                trials: episodes,
+                trials: first + episodes,
                 mode: Mode::Lockstep,
                 split: SplitChoice::Train,
                 seed,
@@ -414,7 +419,7 @@ fn run(cli: Cli) -> Result<bool> {
                 command_timeout_ms: 10_000,
                 heartbeat_timeout_ms: 3_000,
                 shard: None,
-                collect: Some((Collect { out, beta }, res)),
+                collect: Some((Collect { out, beta, first }, res)),
             };
             return run_eval(&args);
         }

@@ -187,30 +187,13 @@ pub fn store_episode(
     meta.store(dir)
 }
 
-/// Loads the folder's metadata for resuming, or starts a new one.
-fn open_meta(cfg: &RecordConfig) -> Result<Meta> {
-    let fresh = Meta::new(cfg.scenario.name(), cfg.res, cfg.steps, cfg.seed, cfg.noise);
-    if !cfg.out.join(crate::dataset::META_FILE).exists() {
-        return Ok(fresh);
-    }
-    let meta = Meta::load(&cfg.out)?;
-    if meta.identity() != fresh.identity() {
-        return Err(DatasetError::Mismatch {
-            dir: cfg.out.clone(),
-            expected: fresh.identity(),
-            found: meta.identity(),
-        }
-        .into());
-    }
-    Ok(meta)
-}
-
 /// Records (or completes) a dataset.
 pub fn record(cfg: &RecordConfig) -> Result<RecordSummary> {
     let start = Instant::now();
     std::fs::create_dir_all(cfg.out.join(EPISODE_DIR))
         .map_err(io_err(&cfg.out.join(EPISODE_DIR)))?;
-    let mut meta = open_meta(cfg)?;
+    let fresh = Meta::new(cfg.scenario.name(), cfg.res, cfg.steps, cfg.seed, cfg.noise);
+    let mut meta = Meta::resume_or(&cfg.out, fresh)?;
     let mut summary = RecordSummary::default();
 
     let bar = if cfg.progress {

@@ -32,8 +32,14 @@ def noise_text(cfg: dict) -> str:
     data = cfg.get("data", "")
     parts = []
     for root in [data] if isinstance(data, str) else data:
-        noise = _json(os.path.join(root, "meta.json")).get("noise") or {}
-        if not noise.get("rate") or not (noise.get("sigma") or noise.get("contact_sigma")):
+        meta = _json(os.path.join(root, "meta.json"))
+        noise = meta.get("noise") or {}
+        policy = meta.get("on_policy")
+        if policy:
+            text = (f"collected on-policy (DAgger: `{policy['model']}` driving, expert command "
+                    f"executed with probability {policy['beta']}, every state labelled by the "
+                    "relabelling expert)")
+        elif not noise.get("rate") or not (noise.get("sigma") or noise.get("contact_sigma")):
             text = "without execution noise"
         else:
             text = f"with execution noise sigma {noise.get('sigma', 0)} in free space"
@@ -116,7 +122,7 @@ def main() -> None:
         "## Training",
         "",
         f"- Data: {cfg.get('train_episodes')} training episodes ({cfg.get('train_windows')} windows) of "
-        f"`{cfg.get('scenario')}` expert demonstrations{noise_text(cfg)}, "
+        f"`{cfg.get('scenario')}` expert-labelled episodes{noise_text(cfg)}, "
         f"{cfg.get('val_episodes')} validation episodes for the validation loss.",
         f"- Optimiser: Adam, lr {lr_text(cfg)}, batch {cfg.get('batch')}, truncated-BPTT length {cfg.get('seq_len')}, "
         f"seed {cfg.get('seed')}, forward pass {'bf16 autocast' if cfg.get('amp') == 'bf16' else 'float32'}.",

@@ -232,16 +232,18 @@ pub fn run_shard(
         )?),
         None => None,
     };
-    // A resumed collection serves only the episodes it does not have yet.
-    let trials: Vec<Trial> = match &collector {
-        Some(c) => {
+    // A collection starts at its first layout; resumed, it serves only the episodes it does
+    // not have yet.
+    let trials: Vec<Trial> = match (&collector, &args.collect) {
+        (Some(c), Some((settings, _))) => {
             let done = c.collected();
             trials
                 .into_iter()
+                .filter(|t| t.index >= settings.first)
                 .filter(|t| t.slot.is_none_or(|s| !done.contains(&s.index)))
                 .collect()
         }
-        None => trials,
+        _ => trials,
     };
     let specs: Vec<EpisodeSpec> = trials.iter().map(|t| t.spec.clone()).collect();
     let mut watch = Watch {
