@@ -58,6 +58,9 @@ pub struct RtConfig {
     pub priority: i32,
     /// CPU to pin the control thread to; -1 leaves it unpinned.
     pub cpu: i32,
+    /// Size of the locked, pre-touched memory pool the control thread allocates from, MiB
+    /// (`tick_memory`); setup refuses to start if warm-up ticks use more than half of it.
+    pub tick_pool_mb: usize,
 }
 
 impl Default for RtConfig {
@@ -66,6 +69,7 @@ impl Default for RtConfig {
             mlockall: true,
             priority: 80,
             cpu: 1,
+            tick_pool_mb: 128,
         }
     }
 }
@@ -254,6 +258,12 @@ impl Config {
                     cpus - 1,
                     self.rt.cpu
                 ),
+            ));
+        }
+        if !(1..=4096).contains(&self.rt.tick_pool_mb) {
+            return Err(bad(
+                "rt.tick_pool_mb",
+                format!("must be in 1..=4096 MiB, got {}", self.rt.tick_pool_mb),
             ));
         }
         if !self.model.path.is_file() {

@@ -21,6 +21,13 @@ use crate::msg::{cmd_flags, controller_state, episode_state, Rejection};
 use crate::policy::{ModelError, ModelMeta, Policy, PolicyOutput};
 use crate::rt::{self, Granted};
 use crate::telemetry::{spawn_logger, Event, Telemetry};
+use crate::tick_memory::{self, PoolError, TickMemory};
+
+/// Inference steps run on the tick thread at setup, so the pool is sized and the plan's
+/// buffers exist before the first frame.
+const WARMUP_STEPS: usize = 3;
+/// Stack the tick may use, written once at start so it is resident (and locked).
+const TICK_STACK_BYTES: usize = 512 * 1024;
 
 #[derive(Debug, thiserror::Error)]
 pub enum DaemonError {
@@ -30,6 +37,10 @@ pub enum DaemonError {
     Ipc(#[from] IpcError),
     #[error("cannot write the latency report {path}: {reason}")]
     Report { path: String, reason: String },
+    #[error(transparent)]
+    Pool(#[from] PoolError),
+    #[error("the warm-up step on the tick thread failed: {0}")]
+    WarmUp(crate::policy::InferError),
 }
 
 /// Counters of everything that did not become a normal command.
@@ -70,6 +81,8 @@ pub struct LatencyReport {
     pub release_jitter_ms: Summary,
     /// Non-empty 10 us buckets of `latency_ms`: (lower edge ms, count).
     pub latency_histogram: Vec<(f64, u64)>,
+    /// System-allocator calls and page faults on the tick thread after warm-up, and the pool.
+    pub tick_memory: TickMemory,
 }
 
 /// Fixed-size rejection counters for the tick; turned into a map only for the report.
@@ -112,6 +125,10 @@ pub struct Daemon {
     last_sent: Option<PolicyOutput>,
     last_heartbeat_ns: u64,
     warned_silence: bool,
+    /// Page faults (minor, major) during ticks.
+    tick_faults: (u64, u64),
+    /// `tick_memory::system_allocations()` when the loop started.
+    system_allocations_at_start: u64,
 }
 
 impl Daemon {
@@ -129,11 +146,25 @@ impl Daemon {
             meta.train_steps,
             meta.dataset
         );
-        let ctl = Controller::new(policy);
+        let mut ctl = Controller::new(policy);
         let bus = Bus::new(node_name)?;
         let ports = bus.controller_ports(&ServiceNames::new(&cfg.ipc.prefix))?;
         let (telemetry, logger) = spawn_logger(cfg.telemetry.queue);
         let granted = rt::apply(&cfg.rt);
+        // The tick's pool, after mlockall so its pages are locked too; then warm-up steps on
+        // this (the tick's) thread size it against the real plan.
+        tick_memory::reserve_pool(cfg.rt.tick_pool_mb << 20)?;
+        tick_memory::enter_tick();
+        let warm = (0..WARMUP_STEPS).try_for_each(|_| ctl.infer().map(|_| ()));
+        tick_memory::leave_tick();
+        warm.map_err(DaemonError::WarmUp)?;
+        ctl.policy_mut().reset();
+        tick_memory::check_pool_size()?;
+        log::info!(
+            "tick memory: pool {} MiB, {} KiB used by the warm-up ticks",
+            cfg.rt.tick_pool_mb,
+            tick_memory::snapshot((0, 0), 0).pool_high_water_bytes / 1024
+        );
         Ok(Self {
             bus,
             ports,
@@ -149,6 +180,8 @@ impl Daemon {
             last_sent: None,
             last_heartbeat_ns: 0,
             warned_silence: false,
+            tick_faults: (0, 0),
+            system_allocations_at_start: 0,
             cfg,
         })
     }
@@ -156,10 +189,14 @@ impl Daemon {
     /// Runs until SIGINT / SIGTERM, then stops the arm and writes the report.
     pub fn run(mut self) -> Result<LatencyReport, DaemonError> {
         let poll = Duration::from_micros(self.cfg.control.poll_us);
+        tick_memory::touch_stack(TICK_STACK_BYTES);
+        self.system_allocations_at_start = tick_memory::system_allocations();
+        tick_memory::enter_tick();
         self.heartbeat();
         while self.bus.wait(poll) {
             self.poll_once();
         }
+        tick_memory::leave_tick();
         self.shutdown()
     }
 
@@ -218,7 +255,13 @@ impl Daemon {
             }
         }
         match newest {
-            Some(frame) => self.tick(frame),
+            Some(frame) => {
+                let before = tick_memory::thread_faults();
+                self.tick(frame);
+                let after = tick_memory::thread_faults();
+                self.tick_faults.0 += after.0 - before.0;
+                self.tick_faults.1 += after.1 - before.1;
+            }
             None => self.watch_silence(),
         }
         let now = mono_ns();
@@ -311,6 +354,7 @@ impl Daemon {
                 ticks: self.stats.ticks,
                 deadline_misses: self.stats.deadline_misses,
                 last_latency_ns: timing.published_ns - timing.capture_ns,
+                memory: self.tick_memory(),
             });
         }
     }
@@ -392,6 +436,10 @@ impl Daemon {
         Ok(report)
     }
 
+    fn tick_memory(&self) -> TickMemory {
+        tick_memory::snapshot(self.tick_faults, self.system_allocations_at_start)
+    }
+
     fn report(&mut self) -> LatencyReport {
         self.counters.rejected_frames = self.rejected.to_map();
         self.counters.lost_frames = self.ctl.frame_gaps();
@@ -412,6 +460,7 @@ impl Daemon {
             publish_ms: s.publish.summary(),
             release_jitter_ms: s.release_jitter.summary(),
             latency_histogram: s.obs_to_cmd.buckets_ms(),
+            tick_memory: self.tick_memory(),
         }
     }
 }

@@ -37,6 +37,8 @@ pub mod policy;
 pub mod rt;
 #[cfg(feature = "runtime")]
 pub mod telemetry;
+#[cfg(feature = "runtime")]
+pub mod tick_memory;
 
 /// Frames in the dynamic-image window (the paper's K).
 pub const K: usize = 4;

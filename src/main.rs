@@ -9,6 +9,12 @@ use clap::{Parser, Subcommand};
 use geeco::config::Config;
 use geeco::daemon::Daemon;
 use geeco::policy::Policy;
+use geeco::tick_memory::TickAllocator;
+
+/// The control thread's allocations come from a locked pool once it enters the tick
+/// (`geeco::tick_memory`); every other allocation goes to the system allocator.
+#[global_allocator]
+static ALLOCATOR: TickAllocator = TickAllocator;
 
 /// Real-time GEECO controller: runs a goal-conditioned visuomotor policy at 25 Hz against a
 /// robot (or the `hil_sim` simulator) over iceoryx2 shared memory.

@@ -145,6 +145,7 @@ mod tests {
             mlockall: false,
             priority: 0,
             cpu: -1,
+            ..Default::default()
         });
         assert_eq!(
             g,
@@ -163,6 +164,7 @@ mod tests {
             mlockall: false,
             priority: 0,
             cpu: 1000,
+            ..Default::default()
         });
         assert_eq!(g.cpu, -1);
     }

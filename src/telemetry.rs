@@ -58,6 +58,8 @@ pub enum Event {
         ticks: u64,
         deadline_misses: u64,
         last_latency_ns: u64,
+        /// The tick's memory figures so far (see `tick_memory`).
+        memory: crate::tick_memory::TickMemory,
     },
 }
 
@@ -229,9 +231,16 @@ fn log_events(rx: Receiver<Event>) {
                 ticks,
                 deadline_misses,
                 last_latency_ns,
+                memory: m,
             } => log::info!(
-                "{ticks} ticks, {deadline_misses} deadline misses, last latency {:.2} ms",
-                last_latency_ns as f64 / 1e6
+                "{ticks} ticks, {deadline_misses} deadline misses, last latency {:.2} ms; tick memory: \
+                 {} system allocations, {} / {} page faults (minor / major), pool {} of {} KiB at most",
+                last_latency_ns as f64 / 1e6,
+                m.system_allocations,
+                m.page_faults_minor,
+                m.page_faults_major,
+                m.pool_high_water_bytes / 1024,
+                m.pool_bytes / 1024
             ),
         }
     }

@@ -1,69 +1,37 @@
-//! The tick does not allocate: after warm-up, 1000 ticks of the loop body (frame validation and
-//! buffer push, dynamic images, policy call, command encoding, telemetry push) are counted by a
-//! global allocator. Everything outside the tract call must be allocation-free; the tract call's
-//! own allocations are counted and printed (README, "Allocation on the tick").
+//! The tick never calls the system allocator: after setup and warm-up, 1000 ticks of the loop
+//! body (frame validation and buffer push, dynamic images, policy call, command encoding,
+//! telemetry push) run on a thread that has entered the tick, with the daemon's global
+//! allocator (`geeco::tick_memory::TickAllocator`). Every allocation must come from the pool,
+//! tract's per-run tensors included, for every variant's test model and every engine this
+//! machine runs.
 //!
-//! Only the test's own thread is counted: the harness's threads allocate too (the "has been
-//! running for over 60 seconds" notice on a loaded machine, for one).
+//! The figures (pool high water, tract's allocations per tick before the pool existed) are
+//! printed with `cargo test --test tick_allocations -- --nocapture`.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 
 use geeco::controller::{encode, Controller};
+use geeco::engine::Engine;
 use geeco::msg::{Command, MsgHeader, Observation, Task, KIND_OBSERVATION, KIND_TASK};
 use geeco::policy::Policy;
 use geeco::telemetry::{queue, Event};
-
-struct Counting;
-
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-static BYTES: AtomicU64 = AtomicU64::new(0);
-
-thread_local! {
-    /// Set on the thread that runs the ticks; const-initialised, so reading it never allocates.
-    static COUNTED: Cell<bool> = const { Cell::new(false) };
-}
-
-fn note(bytes: usize) {
-    if COUNTED.try_with(Cell::get).unwrap_or(false) {
-        ALLOCS.fetch_add(1, Relaxed);
-        BYTES.fetch_add(bytes as u64, Relaxed);
-    }
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        note(l.size());
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        note(n);
-        unsafe { System.realloc(p, l, n) }
-    }
-}
+use geeco::tick_memory::{self, TickAllocator};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn count() -> (u64, u64) {
-    (ALLOCS.load(Relaxed), BYTES.load(Relaxed))
-}
+static GLOBAL: TickAllocator = TickAllocator;
 
 fn zeroed<T>() -> Box<T> {
     // SAFETY: only used for the plain-data message types, for which all-zero is valid.
     unsafe { Box::<T>::new_zeroed().assume_init() }
 }
 
-#[test]
-fn the_tick_allocates_only_inside_tract() {
-    COUNTED.with(|c| c.set(true));
-    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tiny64_geeco-f.onnx");
-    let policy = Policy::load(&model).expect("load model");
+/// Runs `ticks` ticks of `model` on `engine` after warm-up inside the tick; returns the
+/// system-allocator calls they made.
+fn system_allocations_of(model: &str, engine: Engine, ticks: u64) -> u64 {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data")
+        .join(model);
+    let policy = Policy::load_with(&path, &engine).expect("load model");
     let res = policy.res() as u16;
     let mut ctl = Controller::new(policy);
     let (mut telemetry, events) = queue(64);
@@ -80,10 +48,13 @@ fn the_tick_allocates_only_inside_tract() {
     obs.episode = 1;
     obs.res = res;
     let mut cmd: Box<Command> = zeroed();
-    let (mut outside, mut tract, mut tract_bytes) = (0u64, 0u64, 0u64);
-    let (warmup, ticks) = (20u64, 1000u64);
+    let warmup = 20u64;
+    let mut counted_from = 0;
+    tick_memory::enter_tick();
     for i in 0..warmup + ticks {
-        let a0 = count();
+        if i == warmup {
+            counted_from = tick_memory::system_allocations();
+        }
         obs.header = MsgHeader::new(KIND_OBSERVATION, i + 1, 0);
         obs.step = i as u32;
         obs.joints = [i as f32 * 1e-3; 7];
@@ -93,33 +64,55 @@ fn the_tick_allocates_only_inside_tract() {
             .for_each(|(k, p)| *p = (k as u64 + i) as u8);
         let frame = ctl.accept(&obs, i).expect("valid frame");
         ctl.preprocess();
-        let a1 = count();
         let out = ctl.infer().expect("inference");
-        let a2 = count();
         encode(&mut cmd, &frame, &out, 0, 1);
         telemetry.push(Event::Progress {
             ticks: i,
             deadline_misses: 0,
             last_latency_ns: 0,
+            memory: Default::default(),
         });
         let _ = events.try_recv();
-        let a3 = count();
-        if i >= warmup {
-            outside += (a1.0 - a0.0) + (a3.0 - a2.0);
-            tract += a2.0 - a1.0;
-            tract_bytes += a2.1 - a1.1;
+    }
+    let n = tick_memory::system_allocations() - counted_from;
+    tick_memory::leave_tick();
+    assert!(cmd.dee.iter().all(|v| v.is_finite()));
+    n
+}
+
+#[test]
+fn the_tick_never_calls_the_system_allocator() {
+    tick_memory::reserve_pool(64 << 20).expect("pool");
+    let engines: Vec<Engine> = Engine::ALL
+        .into_iter()
+        .filter(|e| *e == Engine::F32 || (*e == Engine::AmxBf16x3 && e.check_available().is_ok()))
+        .collect();
+    let models = [
+        "tiny_geeco-f.onnx",
+        "tiny_geeco-d.onnx",
+        "tiny_geeco-r.onnx",
+        "tiny_e2evmc.onnx",
+        "tiny64_geeco-f.onnx",
+    ];
+    let mut failures = Vec::new();
+    for engine in &engines {
+        for model in models {
+            let n = system_allocations_of(model, *engine, 1000);
+            println!("{model} on {engine}: {n} system allocations in 1000 ticks");
+            if n != 0 {
+                failures.push(format!("{model} on {engine}: {n}"));
+            }
         }
     }
+    let m = tick_memory::snapshot((0, 0), 0);
     println!(
-        "tract call: {:.1} allocations and {:.1} KB per tick (model {}, {} px); outside tract: {outside}",
-        tract as f64 / ticks as f64,
-        tract_bytes as f64 / ticks as f64 / 1024.0,
-        model.display(),
-        res
+        "pool: {} KiB at most of {} KiB; engines: {engines:?}",
+        m.pool_high_water_bytes / 1024,
+        m.pool_bytes / 1024
     );
-    assert_eq!(
-        outside, 0,
-        "the tick allocated {outside} times outside the tract call in {ticks} ticks"
+    tick_memory::check_pool_size().expect("the pool has room to spare");
+    assert!(
+        failures.is_empty(),
+        "system allocations on the tick: {failures:?}"
     );
-    assert!(cmd.dee.iter().all(|v| v.is_finite()));
 }

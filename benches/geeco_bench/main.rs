@@ -187,6 +187,7 @@ pub fn run(args: &BenchArgs) -> Result<Vec<BenchResult>, BenchError> {
         mlockall: true,
         priority: args.priority.max(0),
         cpu: cpu as i32,
+        ..Default::default()
     });
     if granted.cpu != cpu as i32 {
         return Err(BenchError::Pin(cpu));
