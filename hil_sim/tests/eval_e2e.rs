@@ -256,7 +256,10 @@ fn lockstep_report_has_the_documented_schema() {
     let daemon = read_report(&dir.join("eval.daemon.json"));
     let memory = &daemon["tick_memory"];
     assert_eq!(memory["system_allocations"], 0, "{memory}");
-    assert!(memory["pool_high_water_bytes"].as_u64().unwrap() > 0, "{memory}");
+    assert!(
+        memory["pool_high_water_bytes"].as_u64().unwrap() > 0,
+        "{memory}"
+    );
     let gif = std::fs::read(video.join("trial_001.gif")).unwrap();
     assert!(gif.starts_with(b"GIF89a"), "not a GIF");
     assert!(

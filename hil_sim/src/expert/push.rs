@@ -31,6 +31,13 @@ const CORRIDOR_END: f64 = 0.045;
 /// across the push, this close to pushing height, and behind the object by at most
 /// `BEHIND + LINE_TOL`.
 const LINE_TOL: f64 = 0.015;
+/// Relabelling: a push already under way goes on while the gripper is within this of the
+/// object's line (the push steers back onto it; the fingers still meet the cube, whose half
+/// width is 2.5 cm). Stricter, a slightly off-line policy state would be labelled "rise and
+/// line up again" where the expert itself keeps pushing: measured on on-policy push data
+/// with 1.5 cm, 8.4 % of the labels at pushing height said rise, against 3.2 % in the
+/// expert's own demonstrations.
+const PUSH_ACROSS_TOL: f64 = 0.03;
 
 /// Phases of one leg, in order. `dir` is the sign of the push along the leg's axis, fixed when
 /// the leg starts, so the gripper never crosses to the far side of an object that overshot.
@@ -102,11 +109,11 @@ fn plan(t: &Truth) -> [usize; 2] {
     }
 }
 
-/// Whether the gripper is lined up behind the object for a push along `axis` in direction
-/// `dir`, at pushing height `z`.
-fn lined_up(t: &Truth, axis: usize, dir: f64, z: f64) -> bool {
+/// Whether the gripper is behind the object for a push along `axis` in direction `dir`, at
+/// pushing height `z`, within `across` of the object's line.
+fn lined_up(t: &Truth, axis: usize, dir: f64, z: f64, across: f64) -> bool {
     let behind = dir * (t.obj[axis] - t.ee[axis]);
-    (t.ee[1 - axis] - t.obj[1 - axis]).abs() < LINE_TOL
+    (t.ee[1 - axis] - t.obj[1 - axis]).abs() < across
         && (t.ee[2] - z).abs() < LINE_TOL
         && behind > 0.0
         && behind < BEHIND + LINE_TOL
@@ -114,47 +121,46 @@ fn lined_up(t: &Truth, axis: usize, dir: f64, z: f64) -> bool {
 
 impl Push {
     /// Re-derives the phase from ground truth alone, for states the expert did not drive
-    /// into (a policy's, when relabelling). The leg order is planned again from the current
-    /// state; the current phase stays where the state agrees with it, else the expert goes to
-    /// the phase that state belongs to: pushing if lined up, lining up from above if the
-    /// gripper is high, otherwise up first (a sideways move at pushing height could sweep
-    /// the object or the other one).
+    /// into (a policy's, when relabelling). The leg order stays the one planned at the start,
+    /// as in the expert's own demonstrations (planning again whenever the object moved made
+    /// the labels jump between legs). The current phase stays where the state agrees with it,
+    /// else the expert goes to the phase that state belongs to: pushing if lined up, lining up
+    /// from above if the gripper is high, otherwise up first (a sideways move at pushing
+    /// height could sweep the object or the other one).
     pub fn resync(&mut self, t: &Truth) {
         if self.phase == Phase::Plan {
             return;
         }
         let z = grip_height(t.obj);
-        let order = plan(t);
+        let order = self.order;
         let want = (0..2).find(|&leg| (t.goal[order[leg]] - t.obj[order[leg]]).abs() > AXIS_TOL);
-        let same_plan = order == self.order;
         let consistent = match self.phase {
             Phase::Plan => true,
             Phase::Push { leg, dir } => {
                 let axis = self.order[leg];
-                lined_up(t, axis, dir, z) && dir * (t.goal[axis] - t.obj[axis]) >= AXIS_TOL / 2.0
+                lined_up(t, axis, dir, z, PUSH_ACROSS_TOL)
+                    && dir * (t.goal[axis] - t.obj[axis]) >= AXIS_TOL / 2.0
             }
             Phase::Down { leg, dir } => {
                 let axis = self.order[leg];
-                same_plan
-                    && want == Some(leg)
+                want == Some(leg)
                     && dir == push_dir(t.obj, t.goal, axis)
                     && (t.ee[1 - axis] - t.obj[1 - axis]).abs() < LINE_TOL
                     && (dir * (t.obj[axis] - t.ee[axis]) - BEHIND).abs() < WAYPOINT_TOL + LINE_TOL
             }
-            Phase::Above { leg } => same_plan && want == Some(leg) && t.ee[2] > z + CLEARANCE / 2.0,
-            Phase::Retreat { .. } => same_plan && want.is_some(),
+            Phase::Above { leg } => want == Some(leg) && t.ee[2] > z + CLEARANCE / 2.0,
+            Phase::Retreat { .. } => want.is_some(),
             Phase::Done => want.is_none(),
         };
         if consistent {
             return;
         }
-        self.order = order;
         self.phase = match want {
             None => Phase::Done,
             Some(leg) => {
                 let axis = order[leg];
                 let dir = push_dir(t.obj, t.goal, axis);
-                if lined_up(t, axis, dir, z) {
+                if lined_up(t, axis, dir, z, PUSH_ACROSS_TOL) {
                     Phase::Push { leg, dir }
                 } else if t.ee[2] > z + CLEARANCE / 2.0 {
                     Phase::Above { leg }
