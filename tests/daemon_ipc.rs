@@ -424,3 +424,22 @@ fn a_too_small_dev_shm_is_refused_with_a_message() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A forged message needs a second publisher on the robot's services; each service takes one
+/// publisher only, so a second "robot" on the same prefix is refused while the first lives
+/// (it cannot, say, send a FINISHED status that ends the daemon's task). Once the first robot
+/// is gone, a new one may open the services: that is a restarted robot.
+#[test]
+fn a_second_robot_on_the_same_prefix_is_refused_while_the_first_lives() {
+    let prefix = format!("geeco-test-{}-forger", std::process::id());
+    let robot = Bus::new(&format!("robot-a-{}", std::process::id())).unwrap();
+    let ports = robot.robot_ports(&ServiceNames::new(&prefix)).unwrap();
+    let forger = Bus::new(&format!("robot-b-{}", std::process::id())).unwrap();
+    let err = forger
+        .robot_ports(&ServiceNames::new(&prefix))
+        .err()
+        .expect("a second publisher must be refused");
+    assert!(err.to_string().contains("cannot create a port"), "{err}");
+    drop(ports);
+    assert!(forger.robot_ports(&ServiceNames::new(&prefix)).is_ok());
+}
