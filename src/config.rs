@@ -34,6 +34,10 @@ pub struct LoopConfig {
     pub poll_us: u64,
     /// Interval of the controller's status heartbeat, ms.
     pub heartbeat_ms: f64,
+    /// Frames captured sooner than this after the previous accepted one are refused (a robot
+    /// flooding the bus would shrink the window's span below the trained K periods), ms;
+    /// 0 accepts any rate (lockstep, where frames come as fast as commands).
+    pub min_frame_interval_ms: f64,
 }
 
 impl Default for LoopConfig {
@@ -45,6 +49,7 @@ impl Default for LoopConfig {
             max_frame_age_ms: 40.0,
             poll_us: 100,
             heartbeat_ms: 200.0,
+            min_frame_interval_ms: 0.0,
         }
     }
 }
@@ -239,6 +244,15 @@ impl Config {
                 format!(
                     "must be in [10, 1000] ms (the robot waits 3 s for a heartbeat), got {}",
                     l.heartbeat_ms
+                ),
+            ));
+        }
+        if !(0.0..=l.period_ms).contains(&l.min_frame_interval_ms) {
+            return Err(bad(
+                "loop.min_frame_interval_ms",
+                format!(
+                    "must be in [0, loop.period_ms = {}], got {}",
+                    l.period_ms, l.min_frame_interval_ms
                 ),
             ));
         }

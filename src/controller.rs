@@ -46,6 +46,10 @@ pub struct Controller {
     tasks_seq: SeqTracker,
     /// Publish time of the last accepted task (0: none yet).
     last_task_ns: u64,
+    /// Shortest capture interval between two accepted frames, ns (0: no limit).
+    min_frame_interval_ns: u64,
+    /// Capture time of the last accepted frame of this task.
+    last_capture_ns: Option<u64>,
 }
 
 impl Controller {
@@ -61,8 +65,17 @@ impl Controller {
             frames_seq: SeqTracker::default(),
             tasks_seq: SeqTracker::default(),
             last_task_ns: 0,
+            min_frame_interval_ns: 0,
+            last_capture_ns: None,
             policy,
         }
+    }
+
+    /// Frames captured sooner than `ns` after the previous accepted one are refused, so the
+    /// K-frame window keeps spanning the time the policy was trained on (K periods), whatever
+    /// rate the robot publishes at. 0 (the default) accepts any rate: lockstep runs.
+    pub fn set_min_frame_interval_ns(&mut self, ns: u64) {
+        self.min_frame_interval_ns = ns;
     }
 
     pub fn policy(&self) -> &Policy {
@@ -114,6 +127,7 @@ impl Controller {
         self.ring.clear();
         self.policy.reset();
         self.frames_seq.reset();
+        self.last_capture_ns = None;
         self.episode = Some(task.episode);
         Ok(start)
     }
@@ -141,7 +155,14 @@ impl Controller {
                 expected,
             });
         }
+        if let Some(prev) = self.last_capture_ns {
+            let gap_ns = obs.capture_ns.saturating_sub(prev);
+            if gap_ns < self.min_frame_interval_ns {
+                return Err(Rejection::TooSoon { gap_ns });
+            }
+        }
         self.frames_seq.accept(obs.header.seq)?;
+        self.last_capture_ns = Some(obs.capture_ns);
         self.ring.push(obs.pixels(), &obs.joints);
         Ok(FrameInfo {
             seq: obs.header.seq,

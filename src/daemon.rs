@@ -147,6 +147,7 @@ impl Daemon {
             meta.dataset
         );
         let mut ctl = Controller::new(policy);
+        ctl.set_min_frame_interval_ns((cfg.control.min_frame_interval_ms * 1e6) as u64);
         let bus = Bus::new(node_name)?;
         let ports = bus.controller_ports(&ServiceNames::new(&cfg.ipc.prefix))?;
         let (telemetry, logger) = spawn_logger(cfg.telemetry.queue);

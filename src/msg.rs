@@ -472,6 +472,10 @@ pub enum Rejection {
     FutureCapture {
         ahead_ns: u64,
     },
+    /// A frame captured sooner after the previous accepted one than the loop allows.
+    TooSoon {
+        gap_ns: u64,
+    },
 }
 
 impl Rejection {
@@ -494,11 +498,12 @@ impl Rejection {
             Rejection::WrongSeq { .. } => "wrong_seq",
             Rejection::RunningEpisode { .. } => "running_episode",
             Rejection::FutureCapture { .. } => "future_capture",
+            Rejection::TooSoon { .. } => "too_soon",
         }
     }
 
     /// Number of distinct variants, for fixed-size counter arrays.
-    pub const COUNT: usize = 16;
+    pub const COUNT: usize = 17;
 
     /// Dense index in `0..COUNT`.
     pub const fn index(&self) -> usize {
@@ -519,6 +524,7 @@ impl Rejection {
             Rejection::WrongSeq { .. } => 13,
             Rejection::RunningEpisode { .. } => 14,
             Rejection::FutureCapture { .. } => 15,
+            Rejection::TooSoon { .. } => 16,
         }
     }
 
@@ -540,6 +546,7 @@ impl Rejection {
         "wrong_seq",
         "running_episode",
         "future_capture",
+        "too_soon",
     ];
 }
 
@@ -588,6 +595,11 @@ impl fmt::Display for Rejection {
             Rejection::RunningEpisode { episode } => {
                 write!(f, "a task for episode {episode}, which is already running")
             }
+            Rejection::TooSoon { gap_ns } => write!(
+                f,
+                "frame captured {:.3} ms after the previous one, sooner than loop.min_frame_interval_ms",
+                gap_ns as f64 / 1e6
+            ),
             Rejection::FutureCapture { ahead_ns } => write!(
                 f,
                 "frame captured {:.3} ms after it arrived (clock or stamp wrong)",

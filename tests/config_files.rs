@@ -25,6 +25,10 @@ const BAD: &[(&str, &[&str])] = &[
     ),
     ("bad_heartbeat.toml", &["loop.heartbeat_ms", "[10, 1000]"]),
     (
+        "bad_frame_interval.toml",
+        &["loop.min_frame_interval_ms", "loop.period_ms = 40"],
+    ),
+    (
         "bad_frame_age.toml",
         &["loop.max_frame_age_ms", "[1, 1000]"],
     ),

@@ -443,3 +443,59 @@ fn a_second_robot_on_the_same_prefix_is_refused_while_the_first_lives() {
     drop(ports);
     assert!(forger.robot_ports(&ServiceNames::new(&prefix)).is_ok());
 }
+
+/// A robot that floods the bus (frames 2 ms apart, where the loop expects one every 40 ms)
+/// would shrink the K-frame window to a fraction of the time the policy was trained on:
+/// with `loop.min_frame_interval_ms`, frames sooner than that after the last accepted one
+/// are refused as `too_soon` and never answered.
+#[test]
+fn a_frame_flood_is_refused_frame_by_frame() {
+    let prefix = format!("geeco-test-{}-flood", std::process::id());
+    let dir = workdir("flood");
+    let bus = Bus::new(&format!("robot-flood-{}", std::process::id())).unwrap();
+    let mut ports = bus.robot_ports(&ServiceNames::new(&prefix)).unwrap();
+    let loop_cfg = "period_ms = 40.0\ndeadline_ms = 40.0\nmax_frame_age_ms = 1000.0\n\
+                    poll_us = 100\nmin_frame_interval_ms = 20.0\n";
+    let daemon = start_daemon(&dir, &prefix, loop_cfg);
+    wait_state(&ports, controller_state::IDLE, &daemon);
+    send_task(&mut ports);
+    wait_state(&ports, controller_state::RUNNING, &daemon);
+    // 20 frames 2.5 ms apart, as a flooding robot would send them; the daemon keeps up (the
+    // tiny model takes well under a millisecond), so it sees each one.
+    let mut answered = 0;
+    for step in 0..20u32 {
+        ports
+            .observations
+            .publish_with(|o| fill_frame(o, step))
+            .unwrap();
+        std::thread::sleep(Duration::from_micros(2500));
+        while ports.commands.receive().is_some() {
+            answered += 1;
+        }
+    }
+    while next_command(&ports, Duration::from_millis(300)).is_some() {
+        answered += 1;
+    }
+    // About 50 ms of frames: one accepted every 20 ms at most, the rest refused.
+    assert!(
+        (1..=4).contains(&answered),
+        "{answered} answered; log:\n{}",
+        daemon.log_text()
+    );
+    unsafe { libc::kill(daemon.child.id() as i32, libc::SIGTERM) };
+    let report_path = dir.join("report.json");
+    let report: serde_json::Value = wait_for(Duration::from_secs(20), || {
+        serde_json::from_str(&std::fs::read_to_string(&report_path).ok()?).ok()
+    })
+    .expect("report");
+    let too_soon = report["counters"]["rejected_frames"]["too_soon"]
+        .as_u64()
+        .unwrap_or(0);
+    let superseded = report["counters"]["superseded_frames"]
+        .as_u64()
+        .unwrap_or(0);
+    assert_eq!(too_soon + superseded + answered, 20, "{report:#}");
+    assert!(too_soon >= 14, "{report:#}");
+    drop(daemon);
+    let _ = std::fs::remove_dir_all(&dir);
+}
