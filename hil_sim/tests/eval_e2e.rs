@@ -482,3 +482,99 @@ fn collect_stores_on_policy_states_with_the_relabelling_experts_labels() {
     );
     assert_nothing_left(&before);
 }
+
+/// A daemon killed (SIGKILL) mid-run and restarted on the same prefix, against a live
+/// simulator in lockstep: the episode in progress is aborted after the command timeout, the
+/// new daemon opens the services again (the dead one's are cleaned up) and serves every later
+/// episode in full; `serve` reports the run incomplete with one aborted episode and exits 1.
+#[test]
+fn a_daemon_restarted_against_a_live_simulator_serves_the_next_episodes() {
+    let _turn = TURNS.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iceoryx_files();
+    let dir = workdir("restart");
+    let prefix = format!("hil_sim-restart-{}", std::process::id());
+    let daemon = |n: u32| {
+        Command::new(geeco())
+            .current_dir(workspace())
+            .args([
+                "run",
+                "--config",
+                "rt_config/lockstep.toml",
+                "--model",
+                MODEL,
+            ])
+            .args(["--prefix", &prefix])
+            .arg("--report")
+            .arg(dir.join(format!("d{n}.json")))
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(dir.join(format!("d{n}.log"))).unwrap())
+            .spawn()
+            .unwrap()
+    };
+    let mut first = daemon(1);
+    let report = dir.join("serve.json");
+    let serve = Command::new(hil_sim())
+        .current_dir(workspace())
+        .args([
+            "serve",
+            "--scenario",
+            "goal2cube2-pick",
+            "--mode",
+            "lockstep",
+            "--res",
+            "64",
+        ])
+        .args(["--prefix", &prefix, "--episodes", "8", "--steps", "60"])
+        .args(["--command-timeout-ms", "2000"])
+        .arg("--report")
+        .arg(&report)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Kill the first daemon once it has started its second episode.
+    let started = Instant::now();
+    while std::fs::read_to_string(dir.join("d1.log"))
+        .unwrap_or_default()
+        .matches("task started")
+        .count()
+        < 2
+    {
+        assert!(
+            started.elapsed() < Duration::from_secs(120),
+            "no second episode"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    first.kill().unwrap();
+    first.wait().unwrap();
+    let mut second = daemon(2);
+    let out = serve.wait_with_output().unwrap();
+    // SAFETY: plain syscall on our own child's pid.
+    unsafe { libc::kill(second.id() as i32, libc::SIGTERM) };
+    assert!(
+        second.wait().unwrap().success(),
+        "the restarted daemon ends cleanly"
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{stdout}");
+    let r = read_report(&report);
+    let episodes = r["episodes"].as_array().unwrap();
+    assert_eq!(episodes.len(), 8, "{r:#}");
+    let aborted: Vec<usize> = (0..8).filter(|&i| episodes[i]["aborted"] == true).collect();
+    assert_eq!(
+        aborted.len(),
+        1,
+        "one episode in progress at the kill: {r:#}"
+    );
+    for e in &episodes[aborted[0] + 1..] {
+        assert_eq!(
+            e["steps_done"], 60,
+            "the restarted daemon serves the rest: {e}"
+        );
+    }
+    assert_eq!(r["complete"], false);
+    // The killed daemon's resources were cleaned up by the processes that came after it.
+    assert_nothing_left(&before);
+    let _ = std::fs::remove_dir_all(&dir);
+}
