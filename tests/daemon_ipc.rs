@@ -370,9 +370,14 @@ fn a_restarted_robot_is_served_and_a_duplicate_task_is_refused() {
             ports.controller_status.receive().map(|_| ())
         })
         .expect("no heartbeat");
+        let t0 = Instant::now();
         send_task_for(&mut ports, episode);
         wait_episode(&ports, episode, &daemon);
         frame_answered(&mut ports, episode, 0);
+        println!(
+            "robot {robot}: first task to first command {:.1} ms",
+            t0.elapsed().as_secs_f64() * 1e3
+        );
         if robot == 1 {
             // The same episode again (sequence number 2): refused, the episode runs on.
             send_task_for(&mut ports, episode);
