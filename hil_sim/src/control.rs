@@ -39,6 +39,23 @@ impl Action {
         Self { delta, grip }
     }
 
+    /// The command as a dataset stores it: (dx, dy, dz, g) in f32, g in {-1, 0, 1}
+    /// (docs/contracts.md §1).
+    pub fn to_row(&self) -> [f32; 4] {
+        [
+            self.delta[0] as f32,
+            self.delta[1] as f32,
+            self.delta[2] as f32,
+            self.grip as i32 as f32,
+        ]
+    }
+
+    /// The command stored as `row`; `to_row` of it gives `row` back.
+    pub fn from_row(row: [f32; 4]) -> Self {
+        let grip = Gripper::from_i32(row[3] as i32).unwrap_or(Gripper::NoOp);
+        Self::new([row[0], row[1], row[2]].map(f64::from), grip)
+    }
+
     /// The mocap displacement this command asks for, m.
     pub fn displacement(&self) -> [f64; 3] {
         self.delta.map(|d| d.clamp(-1.0, 1.0) * ACTION_SCALE)

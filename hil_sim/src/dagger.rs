@@ -14,7 +14,7 @@
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
-use crate::control::{Action, Gripper};
+use crate::control::Action;
 use crate::dataset::{io_err, sha256_hex, DatasetError, EpisodeData, Meta, OnPolicy, EPISODE_DIR};
 use crate::expert::Expert;
 use crate::noise::ActionNoise;
@@ -56,22 +56,6 @@ pub struct Collector {
     episode: Option<Episode>,
     /// The frame size seen, if it disagrees with a resumed folder's.
     wrong_res: Option<usize>,
-}
-
-/// An action as stored (f32, the gripper as -1 / 0 / 1).
-pub fn to_f32(a: &Action) -> [f32; 4] {
-    [
-        a.delta[0] as f32,
-        a.delta[1] as f32,
-        a.delta[2] as f32,
-        a.grip as i32 as f32,
-    ]
-}
-
-/// The action stored as `row`; [`to_f32`] of it gives `row` back.
-pub fn from_f32(row: [f32; 4]) -> Action {
-    let grip = Gripper::from_i32(row[3] as i32).unwrap_or(Gripper::NoOp);
-    Action::new([row[0], row[1], row[2]].map(f64::from), grip)
 }
 
 impl Collector {
@@ -136,19 +120,8 @@ impl Collector {
             });
         }
         let Some(ep) = &mut self.episode else { return };
-        let t = v.truth;
-        ep.label = ep.expert.relabel(&t);
-        let d = &mut ep.data;
-        d.rgb.extend_from_slice(v.rgb);
-        d.joints.push(v.joints);
-        let label = to_f32(&ep.label);
-        d.cmd.push(label);
-        d.grip_class.push(label[3] as i64 + 1);
-        d.ee.push(t.ee.map(|x| x as f32));
-        d.obj.push(t.obj.map(|x| x as f32));
-        d.goal.push(t.goal.map(|x| x as f32));
-        d.finger.push(t.finger.map(|x| x as f32));
-        d.steps += 1;
+        ep.label = ep.expert.relabel(&v.truth);
+        ep.data.push_step(v.rgb, v.joints, &v.truth, &ep.label);
     }
 
     /// The beta-mixture: the expert's label with probability beta, else the policy's command.
@@ -159,11 +132,11 @@ impl Collector {
             return commanded;
         };
         let executed = if ep.rng.next_f64() < self.beta {
-            from_f32(to_f32(&ep.label))
+            Action::from_row(ep.label.to_row())
         } else {
             commanded
         };
-        ep.executed.push(to_f32(&executed));
+        ep.executed.push(executed.to_row());
         executed
     }
 

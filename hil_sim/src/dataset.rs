@@ -12,8 +12,10 @@ use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
+use crate::control::Action;
 use crate::layout::TaskSpec;
 use crate::noise::ActionNoise;
+use crate::sim::Truth;
 
 pub const FORMAT: &str = "geeco-demos";
 pub const VERSION: u32 = 1;
@@ -319,6 +321,21 @@ impl EpisodeData {
             target: None,
             executed: None,
         }
+    }
+
+    /// Appends one step: the frame and joints the controller saw, the ground truth at that
+    /// moment, and the step's label (the expert's command for that state).
+    pub fn push_step(&mut self, rgb: &[u8], joints: [f32; 7], truth: &Truth, label: &Action) {
+        self.rgb.extend_from_slice(rgb);
+        self.joints.push(joints);
+        let row = label.to_row();
+        self.cmd.push(row);
+        self.grip_class.push(row[3] as i64 + 1);
+        self.ee.push(truth.ee.map(|v| v as f32));
+        self.obj.push(truth.obj.map(|v| v as f32));
+        self.goal.push(truth.goal.map(|v| v as f32));
+        self.finger.push(truth.finger.map(|v| v as f32));
+        self.steps += 1;
     }
 
     /// The safetensors encoding, with `metadata` in the file header.

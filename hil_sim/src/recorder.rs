@@ -116,23 +116,8 @@ pub fn record_episode(
 ) -> Result<(EpisodeData, EpisodeResult), SimError> {
     let mut data = EpisodeData::with_capacity(steps as usize, cam.res());
     let result = run_expert(sim, spec, steps, noise, |sim, _step, action| {
-        let truth = sim.truth();
-        let joints = sim.joints();
-        data.rgb.extend_from_slice(cam.render(sim)?);
-        data.joints.push(joints);
-        let g = action.grip as i32;
-        data.cmd.push([
-            action.delta[0] as f32,
-            action.delta[1] as f32,
-            action.delta[2] as f32,
-            g as f32,
-        ]);
-        data.grip_class.push(i64::from(g + 1));
-        data.ee.push(truth.ee.map(|v| v as f32));
-        data.obj.push(truth.obj.map(|v| v as f32));
-        data.goal.push(truth.goal.map(|v| v as f32));
-        data.finger.push(truth.finger.map(|v| v as f32));
-        data.steps += 1;
+        let (truth, joints) = (sim.truth(), sim.joints());
+        data.push_step(cam.render(sim)?, joints, &truth, action);
         Ok::<(), SimError>(())
     })?;
     Ok((data, result))

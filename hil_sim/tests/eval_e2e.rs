@@ -405,7 +405,7 @@ fn a_frozen_daemon_is_noticed_by_its_silence_and_stopped() {
 /// and a fresh relabelling expert must give the stored label in every one of them.
 #[test]
 fn collect_stores_on_policy_states_with_the_relabelling_experts_labels() {
-    use hil_sim::dagger::{from_f32, to_f32};
+    use hil_sim::control::Action;
     use hil_sim::dataset::{read_episode, verify};
     use hil_sim::expert::Expert;
     use hil_sim::layout::EpisodeSpec;
@@ -467,12 +467,12 @@ fn collect_stores_on_policy_states_with_the_relabelling_experts_labels() {
         for t in 0..ep.steps {
             let truth = sim.truth();
             assert_eq!(ep.ee[t], truth.ee.map(|x| x as f32), "state at step {t}");
-            let label = to_f32(&expert.relabel(&truth));
+            let label = expert.relabel(&truth).to_row();
             assert_eq!(ep.cmd[t], label, "label at step {t}");
             assert_eq!(ep.grip_class[t], label[3] as i64 + 1);
             from_policy += usize::from(executed[t] != label);
             steps += 1;
-            sim.step(&from_f32(executed[t]));
+            sim.step(&Action::from_row(executed[t]));
         }
     }
     // beta = 0.5: the policy's commands drove a good share of the steps.

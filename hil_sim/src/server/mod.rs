@@ -552,10 +552,20 @@ impl Server {
         let period = (CONTROL_DT * 1e9) as u64;
         let mut tick = mono_ns();
         let mut last: Option<(Action, u64)> = None;
-        let (mut stopped_steps, mut answered, mut loop_sum, mut loop_max) =
-            (0u32, 0u32, 0.0f64, 0.0f64);
-        let mut aborted = false;
-        let mut steps_done = 0;
+        // The episode's state: kept current in `self.progress` after every step.
+        let mut p = Progress {
+            episode,
+            seed: spec.seed,
+            task: spec.task,
+            steps_done: 0,
+            aborted: false,
+            result: metrics.result(),
+            counters: gate.counters,
+            stopped_steps: 0,
+            answered: 0,
+            loop_sum: 0.0,
+            loop_max: 0.0,
+        };
         for step in 0..cfg.steps {
             let truth = self.sim.truth();
             metrics.update(&truth);
@@ -587,9 +597,9 @@ impl Server {
                     match gate.check(&cmd, episode, obs_seq) {
                         Verdict::Current(a) => {
                             let ms = (mono_ns().saturating_sub(capture)) as f64 / 1e6;
-                            loop_sum += ms;
-                            loop_max = loop_max.max(ms);
-                            answered += 1;
+                            p.loop_sum += ms;
+                            p.loop_max = p.loop_max.max(ms);
+                            p.answered += 1;
                             current = Some((a, cmd));
                             break 'wait;
                         }
@@ -623,17 +633,17 @@ impl Server {
                 None => {
                     gate.counters.missing += 1;
                     if cfg.mode == Mode::Lockstep {
-                        aborted = true;
+                        p.aborted = true;
                         break;
                     }
                     match last {
                         Some((a, at)) if mono_ns() - at < cfg.stop_after.as_nanos() as u64 => a,
                         Some((a, _)) => {
-                            stopped_steps += 1;
+                            p.stopped_steps += 1;
                             Action::new([0.0; 3], a.grip)
                         }
                         None => {
-                            stopped_steps += 1;
+                            p.stopped_steps += 1;
                             Action::NOOP
                         }
                     }
@@ -641,20 +651,10 @@ impl Server {
             };
             let action = observer.execute(action);
             self.sim.step(&action);
-            steps_done = step + 1;
-            self.progress = Some(Progress {
-                episode,
-                seed: spec.seed,
-                task: spec.task,
-                steps_done,
-                aborted,
-                result: metrics.result(),
-                counters: gate.counters,
-                stopped_steps,
-                answered,
-                loop_sum,
-                loop_max,
-            });
+            p.steps_done = step + 1;
+            p.result = metrics.result();
+            p.counters = gate.counters;
+            self.progress = Some(p);
             // A command that came at once skipped the waiting (and its watching) above.
             self.link.watch(observer)?;
             if cfg.mode == Mode::Realtime {
@@ -664,26 +664,15 @@ impl Server {
         }
         metrics.update(&self.sim.truth());
         let result = metrics.result();
-        let state = if aborted {
+        let state = if p.aborted {
             episode_state::ABORTED
         } else {
             episode_state::FINISHED
         };
-        self.publish_status(episode, state, steps_done, &result, &gate.counters)?;
+        p.result = result;
+        p.counters = gate.counters;
+        self.publish_status(episode, state, p.steps_done, &result, &gate.counters)?;
         self.progress = None;
-        Ok(Progress {
-            episode,
-            seed: spec.seed,
-            task: spec.task,
-            steps_done,
-            aborted,
-            result,
-            counters: gate.counters,
-            stopped_steps,
-            answered,
-            loop_sum,
-            loop_max,
-        }
-        .served())
+        Ok(p.served())
     }
 }
