@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
 # Realtime soak, not part of CI: the daemon at 25 Hz against the simulator for MINUTES, on a
-# quiet machine and with stress-ng loading the other core and memory; in the same conditions,
-# cyclictest (Debian's rt-tests) alone on the daemon's core, for what the machine itself can
-# do. Writes OUT/soak.md (the table) and the raw reports.
+# quiet machine and with stress-ng loading the other core and memory. Beside it, in the same
+# run, cyclictest (Debian's rt-tests) on the daemon's core, for what the machine itself can do:
+# one priority above the daemon and woken at the daemon's period, so it sees the core as the
+# daemon would and takes a few microseconds of it 25 times a second. The simulator stands in
+# for the robot's own computer: it runs SCHED_FIFO on the other core, so stress-ng loads that
+# core without starving the camera clock. Writes OUT/soak.md (the table) and the raw reports.
 #
-#   bash scripts/soak.sh [MINUTES=60] [OUT=out/soak]
+#   bash scripts/soak.sh [MINUTES=60] [OUT=out/soak] [CONDITIONS="quiet loaded"]
 #
 # Needs root (SCHED_FIFO, mlockall) and the release build (scripts/demo.sh makes it).
 set -euo pipefail
@@ -12,7 +15,10 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 MINUTES="${1:-60}"
 OUT="${2:-out/soak}"
+CONDITIONS="${3:-quiet loaded}"
 CPU=1                       # the daemon's core in rt_config/default.toml
+SIM_CPU=0                   # the other core: simulator (and stress-ng when loaded)
+SIM_PRIORITY=70             # below the daemon's 80
 MODEL=models/geeco-f_goal2cube2-pick_64.onnx
 mkdir -p "$OUT"
 
@@ -26,13 +32,13 @@ EPISODES=$(( MINUTES * 60 / 8 ))
 LOAD_PID=""
 start_load() {
     # The other core busy, and memory traffic, as a loaded robot computer would have.
-    stress-ng --cpu 1 --vm 1 --vm-bytes 2G --taskset 0 --quiet &
+    stress-ng --cpu 1 --vm 1 --vm-bytes 2G --taskset "$SIM_CPU" --quiet &
     LOAD_PID=$!
 }
 stop_load() { [ -n "$LOAD_PID" ] && kill "$LOAD_PID" 2>/dev/null; wait "$LOAD_PID" 2>/dev/null || true; LOAD_PID=""; }
 trap stop_load EXIT
 
-for cond in quiet loaded; do
+for cond in $CONDITIONS; do
     echo "soak: $cond, daemon + simulator for $MINUTES min"
     [ "$cond" = loaded ] && start_load
     prefix="soak-$cond-$$"
@@ -40,19 +46,24 @@ for cond in quiet loaded; do
     target/release/geeco run --config "$OUT/$cond.toml" --model "$MODEL" --prefix "$prefix" \
         2> "$OUT/$cond.daemon.log" &
     daemon=$!
-    target/release/hil_sim serve --scenario goal2cube2-pick --mode realtime --prefix "$prefix" \
+    cyclictest -m -q -p 81 -a "$CPU" -t 1 -i 40000 -D "${MINUTES}m" -h 200000 \
+        > "$OUT/$cond.cyclictest.txt" &
+    cyclic=$!
+    # The camera's core too: the frame's release carries its latency as well.
+    cyclictest -m -q -p "$((SIM_PRIORITY + 1))" -a "$SIM_CPU" -t 1 -i 40000 -D "${MINUTES}m" \
+        -h 200000 > "$OUT/$cond.cyclictest-sim.txt" &
+    cyclic_sim=$!
+    chrt -f "$SIM_PRIORITY" taskset -c "$SIM_CPU" target/release/hil_sim serve --scenario goal2cube2-pick --mode realtime --prefix "$prefix" \
         --episodes "$EPISODES" --steps 200 --seed 7 --report "$OUT/$cond.serve.json" \
         > "$OUT/$cond.serve.txt" 2> "$OUT/$cond.serve.log" || true
     kill -TERM "$daemon"; wait "$daemon" || true
-    echo "soak: $cond, cyclictest on CPU $CPU for $MINUTES min"
-    cyclictest -m -q -p 80 -a "$CPU" -t 1 -i 40000 -D "${MINUTES}m" -h 200000 \
-        > "$OUT/$cond.cyclictest.txt"
+    wait "$cyclic" "$cyclic_sim" || true
     stop_load
 done
 
-python3 - "$OUT" "$MINUTES" <<'EOF'
+python3 - "$OUT" "$MINUTES" $CONDITIONS <<'EOF'
 import json, sys
-out, minutes = sys.argv[1], float(sys.argv[2])
+out, minutes, conditions = sys.argv[1], float(sys.argv[2]), sys.argv[3:]
 
 def cyclic(path):
     """max and p99.9 (us) from cyclictest's histogram output (-h)."""
@@ -73,17 +84,21 @@ def cyclic(path):
             p999 = us
     return mx, p999, total
 
-rows = ["| condition | ticks | misses | misses / h | latency p50 / p99 / p99.9 / max (ms) | release jitter p99.9 (ms) | tick memory | cyclictest max / p99.9 (us) |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |"]
-for cond in ("quiet", "loaded"):
+rows = ["| condition | ticks | misses | misses / h | latency p50 / p99 / p99.9 / max (ms) "
+        "| release jitter p99.9 / max (ms) | wake p99.9 / max (ms) | tick memory "
+        "| cyclictest, daemon's core: p99.9 / max (ms) | cyclictest, camera's core: p99.9 / max (ms) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+for cond in conditions:
     d = json.load(open(f"{out}/{cond}.daemon.json"))
-    lat, jit, mem = d["latency_ms"], d["release_jitter_ms"], d["tick_memory"]
+    lat, jit, wake, mem = d["latency_ms"], d["release_jitter_ms"], d["wake_ms"], d["tick_memory"]
     mx, p999, n = cyclic(f"{out}/{cond}.cyclictest.txt")
+    smx, sp999, sn = cyclic(f"{out}/{cond}.cyclictest-sim.txt")
     rows.append(
         f"| {cond} | {d['ticks']} | {d['deadline_misses']} | {d['deadline_misses'] * 60 / minutes:.1f} "
-        f"| {lat['p50']:.2f} / {lat['p99']:.2f} / {lat['p999']:.2f} / {lat['max']:.2f} | {jit['p999']:.2f} "
+        f"| {lat['p50']:.2f} / {lat['p99']:.2f} / {lat['p999']:.2f} / {lat['max']:.2f} "
+        f"| {jit['p999']:.2f} / {jit['max']:.2f} | {wake['p999']:.2f} / {wake['max']:.2f} "
         f"| {mem['system_allocations']} alloc, {mem['page_faults_minor']} / {mem['page_faults_major']} faults "
-        f"| {mx} / {p999} ({n} samples) |")
+        f"| {p999 / 1000:.2f} / {mx / 1000:.2f} ({n} samples) | {sp999 / 1000:.2f} / {smx / 1000:.2f} ({sn} samples) |")
 open(f"{out}/soak.md", "w").write(f"{minutes:g} min per condition\n\n" + "\n".join(rows) + "\n")
 print("\n".join(rows))
 EOF

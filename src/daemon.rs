@@ -79,6 +79,8 @@ pub struct LatencyReport {
     pub inference_ms: Summary,
     pub publish_ms: Summary,
     pub release_jitter_ms: Summary,
+    /// Frame capture to the tick's start (poll interval + scheduling latency), ms.
+    pub wake_ms: Summary,
     /// Non-empty 10 us buckets of `latency_ms`: (lower edge ms, count).
     pub latency_histogram: Vec<(f64, u64)>,
     /// System-allocator calls and page faults on the tick thread after warm-up, and the pool.
@@ -460,6 +462,7 @@ impl Daemon {
             inference_ms: s.inference.summary(),
             publish_ms: s.publish.summary(),
             release_jitter_ms: s.release_jitter.summary(),
+            wake_ms: s.wake.summary(),
             latency_histogram: s.obs_to_cmd.buckets_ms(),
             tick_memory: self.tick_memory(),
         }

@@ -146,8 +146,13 @@ pub struct TickTiming {
 /// All latency histograms of a run, plus the deadline counters.
 #[derive(Default)]
 pub struct DeadlineStats {
-    /// |arrival interval - period|: how regularly ticks are released.
+    /// |arrival interval - period|: how regularly ticks are released. Carries the camera's own
+    /// timing spread as well as the controller's.
     pub release_jitter: Histogram,
+    /// Frame capture (publish) to the tick's start: how late the controller picked the frame up,
+    /// the poll interval plus its scheduling latency. The controller's side of the release, the
+    /// figure to hold against cyclictest's on its core.
+    pub wake: Histogram,
     pub preprocess: Histogram,
     pub inference: Histogram,
     pub publish: Histogram,
@@ -173,6 +178,7 @@ impl DeadlineStats {
             self.release_jitter.record(interval.abs_diff(period_ns));
         }
         self.last_receive_ns = Some(t.receive_ns);
+        self.wake.record(t.receive_ns.saturating_sub(t.capture_ns));
         self.preprocess
             .record(t.preprocessed_ns.saturating_sub(t.receive_ns));
         self.inference
@@ -249,5 +255,6 @@ mod tests {
         assert!(d.record(&late, 40_000_000, 30_000_000));
         assert_eq!((d.ticks, d.deadline_misses), (2, 1));
         assert_eq!(d.inference.count(), 2);
+        assert_eq!(d.wake.quantile_ns(1.0), 1_000_000);
     }
 }

@@ -10,10 +10,10 @@
 //!
 //! - `lockstep`: the simulation waits for each step's command (up to a timeout that aborts the
 //!   episode), so results do not depend on timing.
-//! - `realtime`: one step every 40 ms of wall-clock time. A step whose command has not arrived
-//!   by its deadline counts as missing; the robot holds the last command, and stops the arm
-//!   (zero motion, gripper command kept so a held object is not dropped) once no valid command
-//!   has arrived for `stop_after`. A command answering an earlier frame counts as late.
+//! - `realtime`: one step every 40 ms of wall-clock time, each frame published on its tick. A
+//!   step whose command has not arrived by its deadline counts as missing; the robot holds the
+//!   last command, and stops the arm (zero motion, gripper command kept so a held object is not
+//!   dropped) once no valid command has arrived for `stop_after`. A command answering an earlier frame counts as late.
 //!
 //! The controller is watched the whole time: its heartbeat must keep coming (a silence longer
 //! than `heartbeat_timeout` or a heartbeat saying it shut down ends the run), and the caller's
@@ -571,6 +571,12 @@ impl Server {
             metrics.update(&truth);
             let joints: [f32; N_JOINTS] = self.sim.joints();
             let rgb = self.cam.render(&mut self.sim)?;
+            // The camera fires on the tick, as a triggered camera would: the frame is rendered
+            // ahead (the state does not change until the step below), so the frame's release
+            // does not carry the render time's spread.
+            if cfg.mode == Mode::Realtime {
+                sleep_until_ns(tick);
+            }
             let capture = mono_ns();
             let obs_seq = self
                 .link
@@ -657,10 +663,7 @@ impl Server {
             self.progress = Some(p);
             // A command that came at once skipped the waiting (and its watching) above.
             self.link.watch(observer)?;
-            if cfg.mode == Mode::Realtime {
-                tick += period;
-                sleep_until_ns(tick);
-            }
+            tick += period;
         }
         metrics.update(&self.sim.truth());
         let result = metrics.result();
