@@ -9,4 +9,4 @@ bash scripts/setup.sh
 cargo test --workspace --locked
 # The benchmark is a bench target, which cargo test does not build: keep it compiling.
 cargo build --workspace --locked --benches
-python3 -m pytest models/tests
+.venv/bin/python -m pytest models/tests

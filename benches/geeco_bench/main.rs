@@ -78,8 +78,9 @@ pub struct BenchArgs {
     /// Start one timed iteration every this many ms, like the 25 Hz loop; 0 = back to back.
     #[arg(long, default_value_t = 40.0)]
     pub period_ms: f64,
-    /// Python interpreter with onnxruntime and the geeco_models package's dependencies.
-    #[arg(long, default_value = "python3")]
+    /// Python interpreter with onnxruntime and the geeco_models package's dependencies (the
+    /// project environment that scripts/setup_python.sh makes).
+    #[arg(long, default_value = ".venv/bin/python")]
     pub python: String,
     /// Skip the onnxruntime comparison.
     #[arg(long)]
@@ -137,7 +138,7 @@ before trusting absolute figures on a shared machine.
 
 Examples:
   cargo bench --bench geeco_bench -- --variants geeco-f --res 256 --engine f32,amx-bf16x3 --profile
-  cargo bench --bench geeco_bench -- --json > bench.jsonl && python3 models/scripts/plot_bench.py bench.jsonl
+  cargo bench --bench geeco_bench -- --json > bench.jsonl && .venv/bin/python models/scripts/plot_bench.py bench.jsonl
   cargo bench --bench geeco_bench -- --model models/policy.onnx --iters 1000
   cargo bench --bench geeco_bench -- --variants geeco-f --engine amx-bf16x3,amx-bf16 --check data/pick256";
 

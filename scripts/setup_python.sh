@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# Creates the project's Python environment (.venv) and installs the training package and the
+# test tools into it, idempotently. Works with Debian's own python3, which refuses pip installs
+# outside a virtual environment (PEP 668): python3-venv and python3-pip are installed if missing.
+#
+# The environment sees the interpreter's own site-packages (--system-site-packages), so a
+# machine whose python3 already has PyTorch does not download it again; on Debian's python3
+# that site is empty of these packages and pip installs them into .venv.
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+VENV="$ROOT/.venv"
+PY="$VENV/bin/python"
+
+if [ ! -x "$PY" ]; then
+    if ! python3 -c "import venv, ensurepip" 2>/dev/null; then
+        echo "setup_python: installing python3-venv python3-pip"
+        SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+        $SUDO apt-get update -qq
+        DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq python3-venv python3-pip
+    fi
+    echo "setup_python: creating $VENV"
+    python3 -m venv --system-site-packages "$VENV"
+fi
+
+if ! "$PY" -c "import geeco_models, torch, onnx, onnxruntime, safetensors, tqdm, matplotlib, huggingface_hub, pytest" 2>/dev/null; then
+    echo "setup_python: installing the Python package models/ into .venv (PyTorch, ONNX, onnxruntime, matplotlib, huggingface_hub, pytest)"
+    "$PY" -m pip install -q -e "./models[test]"
+fi
+echo "setup_python: ready ($PY)"
