@@ -1,7 +1,7 @@
 """Weight averaging ("model soup", Wortsman et al. 2022; SWA, Izmailov et al. 2018): the mean of
 the weights of several checkpoints of one lineage, written as a new checkpoint.
 
-    python3 models/scripts/average_checkpoints.py --out runs/soup/last.pt A.pt B.pt [C.pt ...]
+    .venv/bin/python models/scripts/average_checkpoints.py --out runs/soup/last.pt A.pt B.pt [C.pt ...]
 
 Checkpoints fine-tuned from the same weights tend to lie in one basin of the loss, where their
 mean often generalises better than each of them, at no cost at inference (same network, same

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Measure loader and training throughput on this machine.
 
-    cd models && python3 scripts/bench.py --res 64 --variant geeco-f --steps 30 [--data DIR]
+    .venv/bin/python models/scripts/bench.py --res 64 --variant geeco-f --steps 30 [--data DIR]
 
 Without --data a synthetic dataset in the recorder format (40 episodes x 100 steps) is written to
 a temporary folder. Reports: episode read + verify time, dynamic-image precompute time, loader

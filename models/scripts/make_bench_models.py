@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Build random-weight GEECO models of the exact paper architecture for benchmarking.
 
-    python3 models/scripts/make_bench_models.py [--out target/bench_models] \
+    .venv/bin/python models/scripts/make_bench_models.py [--out target/bench_models] \
         [--variants geeco-f,geeco-d,geeco-r] [--res 64,128,256] [--force]
 
 For each (variant, resolution) it writes ``<out>/<variant>_<res>.onnx`` (full width, hidden 128,

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Generate the committed test fixtures for the Rust runtime (reproducible, fixed seeds).
 
-    cd models && python3 scripts/make_test_fixtures.py [--out ../tests/data]
+    .venv/bin/python models/scripts/make_test_fixtures.py [--out tests/data]
 
 Writes into tests/data/:
 

@@ -1,6 +1,6 @@
 """Writes a model card for a shipped ONNX policy from its training run and its evaluation report.
 
-    python3 models/scripts/model_card.py --onnx models/X.onnx --run runs/X \
+    .venv/bin/python models/scripts/model_card.py --onnx models/X.onnx --run runs/X \
         --eval out/eval_X.json --out models/X.md [--command "..."]...
 
 Every figure in the card is read from those files (training config and summary, the

@@ -1,6 +1,6 @@
 """Open-loop fit of an exported policy on recorded demonstrations (a diagnostic, not the metric).
 
-    python3 models/scripts/open_loop.py --onnx models/X.onnx --data data/D --split test \
+    .venv/bin/python models/scripts/open_loop.py --onnx models/X.onnx --data data/D --split test \
         [--episodes 20]
 
 Runs the ONNX in onnxruntime over whole episodes of a split, the LSTM state carried from zero as

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Time one ONNX policy in onnxruntime on one CPU core, the reference `geeco_bench` (cargo bench) compares to.
 
-    python3 models/scripts/ort_bench.py MODEL.onnx [--iters 200] [--warmup 20] [--cpu N]
+    .venv/bin/python models/scripts/ort_bench.py MODEL.onnx [--iters 200] [--warmup 20] [--cpu N]
         [--period-ms 40] [--priority 0] [--opt all|extended|basic|disable]
 
 The session is single-threaded and sequential (intra_op_num_threads = 1, inter_op_num_threads

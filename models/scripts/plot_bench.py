@@ -2,7 +2,7 @@
 """Scaling table and plot from `cargo bench --bench geeco_bench -- --json` output.
 
     cargo bench --bench geeco_bench -- --json > bench.jsonl
-    python3 models/scripts/plot_bench.py bench.jsonl [--png docs/img/bench_scaling.png] [--md -]
+    .venv/bin/python models/scripts/plot_bench.py bench.jsonl [--png docs/img/bench_scaling.png] [--md -]
 
 Reads one JSON object per line (the keys `cargo bench --bench geeco_bench -- --json` prints; other lines are skipped),
 writes a PNG with two panels (whole-tick median and inference median against resolution, one

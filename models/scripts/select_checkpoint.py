@@ -1,6 +1,6 @@
 """Closed-loop model selection: the paper's way of choosing a checkpoint.
 
-    python3 models/scripts/select_checkpoint.py --run runs/X --scenario goal2cube2-pick \
+    .venv/bin/python models/scripts/select_checkpoint.py --run runs/X --scenario goal2cube2-pick \
         --trials 20 --out models/X.onnx [--candidates step_8000.pt best.pt ...]
 
 Each candidate checkpoint of the run (default: every kept ``step_N.pt``, ``best.pt`` and
