@@ -3,6 +3,9 @@
     python -m geeco_models.train --data DIR --variant geeco-f --res 64 --lambda 1 --steps N \
         --out RUN_DIR [--device cpu|cuda] [--resume]
 
+    # the same recipe again, from a run's saved config.json (flags given here override it)
+    python -m geeco_models.train --config RUN_DIR/config.json --out NEW_RUN_DIR
+
     # several GPUs / machines, no new code:
     torchrun --nproc_per_node=4 -m geeco_models.train --device cuda ...
 
@@ -59,17 +62,56 @@ def git_commit() -> str:
     return "unknown"
 
 
+# Arguments a --config file does not supply: where this run goes and whether it continues.
+NOT_FROM_CONFIG = ("config", "out", "resume")
+def args_of_config(path: str) -> dict:
+    """The training arguments a run's config.json was made with: its ``args`` (written since
+    --config exists), or else what older configs hold under argument names. Paths stay as
+    they were saved (absolute)."""
+    try:
+        with open(path) as f:
+            cfg = json.load(f)
+    except (OSError, json.JSONDecodeError) as e:
+        raise SystemExit(f"--config {path}: cannot read a run's config.json: {e}") from e
+    if not isinstance(cfg, dict) or ("args" not in cfg and "variant" not in cfg):
+        raise SystemExit(f"--config {path}: not a training run's config.json "
+                         "(expected the keys 'args' or 'variant')")
+    saved = cfg.get("args") or {k: v for k, v in cfg.items() if k in _ARG_DESTS}
+    if isinstance(saved.get("data"), str):
+        saved["data"] = [saved["data"]]
+    if isinstance(saved.get("channels_last"), bool):  # older configs saved the choice made
+        saved["channels_last"] = "yes" if saved["channels_last"] else "no"
+    return {k: v for k, v in saved.items() if k in _ARG_DESTS and k not in NOT_FROM_CONFIG}
+
+
 def parse_args(argv=None):
+    p = build_parser()
+    first = p.parse_args(argv)
+    if first.config:
+        # The file gives the defaults; flags on the command line still win.
+        p.set_defaults(**args_of_config(first.config))
+        first = p.parse_args(argv)
+    missing = [f"--{k.replace('_', '-')}" for k in ("data", "steps", "out")
+               if getattr(first, k) is None]
+    if missing:
+        p.error(f"{', '.join(missing)} required (directly or, but for --out, from --config)")
+    return first
+
+
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m geeco_models.train", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", required=True, nargs="+", metavar="DIR",
+    p.add_argument("--config", metavar="CONFIG_JSON",
+                   help="re-run a saved recipe: a run's config.json gives every argument but "
+                        "--out and --resume; arguments given here override it")
+    p.add_argument("--data", nargs="+", metavar="DIR",
                    help="dataset folder (meta.json + episodes/); several folders recorded alike "
                         "(scenario, res, episode length) train as one dataset")
     p.add_argument("--variant", default="geeco-f", choices=VARIANTS)
     p.add_argument("--res", type=int, default=64, help="must equal the dataset's res")
     p.add_argument("--lambda", dest="lam", type=float, default=1.0, help="aux loss weight")
-    p.add_argument("--steps", type=int, required=True, help="total gradient steps")
-    p.add_argument("--out", required=True, help="run folder")
+    p.add_argument("--steps", type=int, help="total gradient steps")
+    p.add_argument("--out", help="run folder")
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     p.add_argument("--resume", action="store_true", help="continue from RUN_DIR/last.pt")
     p.add_argument("--batch", type=int, default=32, help="streams (sequences) per step")
@@ -108,7 +150,10 @@ def parse_args(argv=None):
                    help="also keep the weights every N steps as step_N.pt (for closed-loop "
                         "selection with hil_sim eval --split val); 0 = off")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
-    return p.parse_args(argv)
+    return p
+
+
+_ARG_DESTS = {a.dest for a in build_parser()._actions if a.dest != "help"}
 
 
 class Dist:
@@ -314,6 +359,10 @@ def main(argv=None):
         "aux_frame_training": "normalised: (q_world - aux_centre) / aux_scale",
         "channels_last": channels_last, "amp": args.amp,
         "init_from": os.path.abspath(args.init_from) if args.init_from else None,
+        # Every argument, paths absolute: `train --config config.json --out NEW` re-runs it.
+        "args": {**{k: v for k, v in vars(args).items() if k not in NOT_FROM_CONFIG},
+                 "data": [os.path.abspath(d) for d in args.data],
+                 "init_from": os.path.abspath(args.init_from) if args.init_from else None},
     }
     if resume:
         with open(cfg_path) as f:

@@ -188,3 +188,48 @@ def test_resume_refuses_another_dataset(dataset_dir, tmp_path):
         assert "dataset" in str(e)
     else:
         raise AssertionError("resume with other data folders must fail")
+
+
+def test_a_saved_config_reruns_the_same_recipe(dataset_dir, tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    run(dataset_dir, a, 8)
+    assert train.main(["--config", str(a / "config.json"), "--out", str(b)]) == 0
+    wa = torch.load(a / "last.pt", weights_only=False)
+    wb = torch.load(b / "last.pt", weights_only=False)
+    assert wa["step"] == wb["step"] == 8
+    for k in wa["model"]:
+        assert torch.equal(wa["model"][k], wb["model"][k]), k
+    ca, cb = (json.load(open(d / "config.json")) for d in (a, b))
+    assert ca["args"] == cb["args"]
+    # flags on the command line override the file
+    args = train.parse_args(["--config", str(a / "config.json"), "--out", str(tmp_path / "c"),
+                             "--steps", "3", "--lr", "5e-4"])
+    assert (args.steps, args.lr, args.hidden, args.variant) == (3, 5e-4, 32, "geeco-f")
+
+
+def test_a_config_from_before_args_were_saved_still_reruns(dataset_dir, tmp_path):
+    run(dataset_dir, tmp_path / "a", 4)
+    cfg = json.load(open(tmp_path / "a" / "config.json"))
+    del cfg["args"]
+    old = tmp_path / "old.json"
+    old.write_text(json.dumps(cfg))
+    args = train.parse_args(["--config", str(old), "--out", str(tmp_path / "b")])
+    assert (args.steps, args.res, args.hidden, args.lam) == (4, 16, 32, 1.0)
+    assert args.data == [os.path.abspath(dataset_dir)] and args.channels_last in ("yes", "no")
+
+
+def test_a_bad_config_is_refused_by_name(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"hello": 1}')
+    try:
+        train.parse_args(["--config", str(bad), "--out", str(tmp_path / "o")])
+    except SystemExit as e:
+        assert "not a training run's config.json" in str(e)
+    else:
+        raise AssertionError("a file that is not a config was accepted")
+    try:
+        train.parse_args(["--out", str(tmp_path / "o")])
+    except SystemExit as e:
+        assert e.code == 2  # argparse's usage error: --data, --steps required
+    else:
+        raise AssertionError("no --data and no --config was accepted")
