@@ -1,10 +1,16 @@
 """Writes a model card for a shipped ONNX policy from its training run and its evaluation report.
 
     .venv/bin/python models/scripts/model_card.py --onnx models/X.onnx --run runs/X \
-        --eval out/eval_X.json --out models/X.md [--command "..."]...
+        --eval out/eval_X.json --out models/X.md [--reproduce models/reproduce/X.sh]
 
-Every figure in the card is read from those files (training config and summary, the
-`hil_sim eval` report); nothing is typed in by hand.
+    # only the Hugging Face metadata (YAML front matter) of an existing card, from its reports
+    .venv/bin/python models/scripts/model_card.py --onnx models/X.onnx \
+        --eval models/reports/eval_X.json --metadata-only models/X.md
+
+Every figure in the card is read from those files (training config, summary and metrics.jsonl,
+the `hil_sim eval` report); nothing is typed in by hand. The card carries Hugging Face model-card
+metadata (license, tags, datasets, `model-index` with the closed-loop success rates), written
+through `huggingface_hub`'s `ModelCard`, and the run's training curve (models/img/).
 """
 
 from __future__ import annotations
@@ -16,7 +22,9 @@ import platform
 import re
 
 import onnx
+from huggingface_hub import EvalResult, ModelCard, ModelCardData
 
+from geeco_models.plots import training_curve
 from geeco_models.train import lr_at
 
 
@@ -96,16 +104,65 @@ def candidate_name(path: str, run: str) -> str:
     return os.path.relpath(path, ROOT)
 
 
+def card_data(onnx_path: str, meta: dict, evals: list[dict]) -> ModelCardData:
+    """The Hugging Face metadata: what the model is, what it was trained on, and its measured
+    closed-loop success (one `model-index` entry per metric of each eval report)."""
+    results = []
+    for r in evals:
+        for name, m in r["metrics"].items():
+            if name not in ("reach", "pick", "place", "push"):
+                continue
+            results.append(EvalResult(
+                task_type="robotics", task_name=f"goal-conditioned {r['scenario']}",
+                dataset_type="hil_sim", dataset_name=f"hil_sim {r['scenario']} held-out tasks",
+                dataset_config=r["scenario"], dataset_split=r.get("split", "test"),
+                dataset_args={"dataset_seed": r.get("seed"), "trials": r["trials"],
+                              "mode": r["mode"], "steps": r.get("steps")},
+                metric_type="success_rate", metric_name=f"{name} success (%)",
+                metric_value=round(100 * m["rate"], 1)))
+    variant = meta.get("geeco.variant", "geeco")
+    return ModelCardData(
+        model_name=os.path.basename(onnx_path)[:-len(".onnx")],
+        license="other", license_name="mit-or-apache-2.0",
+        license_link="https://spdx.org/licenses/MIT.html",
+        library_name="onnx", pipeline_tag="robotics",
+        tags=["robotics", "imitation-learning", "visuomotor-control", "goal-conditioned",
+              "mujoco", "onnx", "tract", variant, "dynamic-images"],
+        datasets=[meta["geeco.dataset"]] if meta.get("geeco.dataset") else None,
+        metrics=["success_rate"], eval_results=results or None)
+
+
+def write_card(path: str, data: ModelCardData, body: str) -> None:
+    card = ModelCard(f"---\n{data.to_yaml()}\n---\n\n{body.lstrip()}")
+    card.validate = None  # validation asks the Hub over the network; the YAML is checked below
+    ModelCard(str(card))  # parses the front matter back: a malformed one raises here
+    card.save(path)
+
+
+def onnx_meta(path: str) -> dict:
+    return {e.key: e.value for e in onnx.load(path, load_external_data=False).metadata_props}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--onnx", required=True)
-    p.add_argument("--run", required=True, help="training run folder (config.json, summary.json)")
+    p.add_argument("--run", help="training run folder (config.json, summary.json, metrics.jsonl)")
     p.add_argument("--eval", required=True, action="append", help="hil_sim eval report(s)")
-    p.add_argument("--out", required=True)
-    p.add_argument("--command", action="append", default=[], help="reproduction commands, in order")
+    p.add_argument("--out", help="the card to write")
+    p.add_argument("--reproduce", help="the script that reproduces this model from nothing")
+    p.add_argument("--metadata-only", metavar="CARD",
+                   help="rewrite only the front matter of this existing card, keeping its text")
     a = p.parse_args()
-
-    meta = {e.key: e.value for e in onnx.load(a.onnx, load_external_data=False).metadata_props}
+    meta = onnx_meta(a.onnx)
+    evals = [json.load(open(e)) for e in a.eval]
+    if a.metadata_only:
+        text = open(a.metadata_only).read()
+        body = ModelCard(text).text if text.startswith("---\n") else text
+        write_card(a.metadata_only, card_data(a.onnx, meta, evals), body)
+        print(f"wrote the metadata of {a.metadata_only}")
+        return
+    if not (a.run and a.out):
+        p.error("--run and --out are required (or --metadata-only CARD)")
     cfg = json.load(open(os.path.join(a.run, "config.json")))
     summary_path = os.path.join(a.run, "summary.json")
     summary = json.load(open(summary_path)) if os.path.exists(summary_path) else {}
@@ -160,6 +217,10 @@ def main() -> None:
         link = base_cfg
     if cfg.get("init_from"):
         lines.append(f"- Training wall time in all: {wall:.0f} s ({wall / 60:.0f} min).")
+    curve = os.path.join(os.path.dirname(os.path.abspath(a.out)), "img",
+                         os.path.basename(a.onnx)[:-len(".onnx")] + "_training.png")
+    training_curve(a.run, curve, f"{os.path.basename(a.onnx)}: training run {os.path.basename(a.run)}")
+    lines += ["", f"![training curve](img/{os.path.basename(curve)})"]
     sel = _json(os.path.join(a.run, "selection.json"))
     lines += ["", "## Selection", ""]
     if sel:
@@ -178,8 +239,7 @@ def main() -> None:
     else:
         lines.append(f"{cfg.get('selection')}.")
     lines += ["", "## Closed-loop success (hil_sim eval, held-out test split)", ""]
-    for path in a.eval:
-        r = json.load(open(path))
+    for r in evals:
         m = r["metrics"]
         names = [n for n in ("reach", "pick", "place", "push") if n in m]
         lat = r.get("latency_ms", {})
@@ -195,10 +255,10 @@ def main() -> None:
             f"deadline misses {r.get('deadline_misses')}, late commands {r.get('late_commands')}, ticks {r.get('ticks')}.",
             "",
         ]
-    if a.command:
-        lines += ["## Reproduce", "", "```sh", *a.command, "```", ""]
-    with open(a.out, "w") as f:
-        f.write("\n".join(lines))
+    if a.reproduce:
+        lines += ["## Reproduce", "", "From nothing (recording, training chain, selection, evaluation):",
+                  "", "```sh", f"bash {os.path.relpath(a.reproduce, ROOT)}", "```", ""]
+    write_card(a.out, card_data(a.onnx, meta, evals), "\n".join(lines))
     print(f"wrote {a.out}")
 
 

@@ -1,0 +1,106 @@
+"""Charts of training runs, drawn with matplotlib (headless Agg backend).
+
+    python -m geeco_models.plots --run RUN_DIR --out training.png [--title TEXT]
+
+The training curve reads the run's ``metrics.jsonl`` (one JSON record per logged step, plus a
+``val`` record at each validation): training loss per logged step, its running median to read
+the trend through the noise of small batches, and the validation action loss at each
+validation, against the gradient step; the learning rate on a second axis.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+import matplotlib
+
+matplotlib.use("Agg")  # no display on a training machine
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def read_metrics(run: str) -> tuple[list[dict], list[dict]]:
+    """(training records, validation records) of ``run/metrics.jsonl``."""
+    path = os.path.join(run, "metrics.jsonl")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{path}: no metrics.jsonl in the run folder")
+    train, val = [], []
+    with open(path) as f:
+        for n, line in enumerate(f, 1):
+            if not line.strip():
+                continue
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError as e:
+                raise ValueError(f"{path}:{n}: not a JSON record: {e}") from e
+            if "val" in rec:
+                val.append(rec["val"])
+            elif "loss" in rec:
+                train.append(rec)
+    if not train:
+        raise ValueError(f"{path}: no training records")
+    return train, val
+
+
+def running_median(x: np.ndarray, window: int) -> np.ndarray:
+    if len(x) < window:
+        return x
+    pad = window // 2
+    xp = np.pad(x, pad, mode="edge")
+    return np.array([np.median(xp[i:i + window]) for i in range(len(x))])
+
+
+def training_curve(run: str, out: str, title: str | None = None) -> str:
+    """Draws the run's training curve into ``out`` (PNG); returns ``out``."""
+    train, val = read_metrics(run)
+    steps = np.array([r["step"] for r in train])
+    loss = np.array([r["loss"] for r in train])
+    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=100, layout="constrained")
+    ax.plot(steps, loss, color="#9ecae1", lw=0.6, label="training loss (logged steps)")
+    ax.plot(steps, running_median(loss, 25), color="#08519c", lw=1.6,
+            label="training loss, running median of 25")
+    if val:
+        ax.plot([v["step"] for v in val], [v["action"] for v in val], "o-", color="#d94801",
+                lw=1.6, ms=5, label="validation action loss (MSE dee + CE grip)")
+    ax.set_yscale("log")
+    ax.set_xlabel("gradient step")
+    ax.set_ylabel("loss (log scale)")
+    ax.grid(True, which="both", alpha=0.3)
+    lr = [r.get("lr") for r in train]
+    if all(v is not None for v in lr):
+        ax2 = ax.twinx()
+        ax2.plot(steps, lr, color="#636363", lw=1, ls="--", label="learning rate")
+        ax2.set_ylabel("learning rate")
+        ax2.ticklabel_format(axis="y", style="sci", scilimits=(0, 0))
+        lines = ax.get_legend_handles_labels()
+        lines2 = ax2.get_legend_handles_labels()
+        handles, labels = lines[0] + lines2[0], lines[1] + lines2[1]
+    else:
+        handles, labels = ax.get_legend_handles_labels()
+    # Below the axes, so no label ever covers a curve.
+    fig.legend(handles, labels, loc="outside lower center", ncols=2, fontsize=8, frameon=False)
+    ax.set_title(title or os.path.basename(os.path.abspath(run)))
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m geeco_models.plots", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--run", required=True, help="training run folder (metrics.jsonl)")
+    p.add_argument("--out", required=True, help="PNG to write")
+    p.add_argument("--title")
+    a = p.parse_args(argv)
+    try:
+        print(training_curve(a.run, a.out, a.title))
+    except (OSError, ValueError) as e:
+        raise SystemExit(str(e)) from e
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,61 @@
+"""models/scripts/model_card.py: Hugging Face metadata that parses back with the measured rates,
+and the training curve drawn from a run's metrics.jsonl."""
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+from huggingface_hub import ModelCard
+
+from geeco_models import plots
+
+ROOT = os.path.join(os.path.dirname(__file__), "..", "..")
+SCRIPT = os.path.join(ROOT, "models", "scripts", "model_card.py")
+ONNX = os.path.join(ROOT, "tests", "data", "tiny_geeco-f.onnx")
+
+
+def eval_report(path, scenario="goal2cube2-push"):
+    r = {"scenario": scenario, "trials": 200, "mode": "lockstep", "split": "test", "seed": 7,
+         "steps": 200, "metrics": {"reach": {"rate": 0.99, "half_width": 0.01},
+                                   "push": {"rate": 0.625, "half_width": 0.07}}}
+    path.write_text(json.dumps(r))
+    return str(path)
+
+
+def test_metadata_only_keeps_the_text_and_carries_the_measured_rates(tmp_path):
+    card = tmp_path / "card.md"
+    card.write_text("# tiny\n\nSome measured text.\n")
+    for _ in range(2):  # a second run replaces the front matter, it does not stack another
+        subprocess.run([sys.executable, SCRIPT, "--onnx", ONNX, "--eval",
+                        eval_report(tmp_path / "eval.json"), "--metadata-only", str(card)],
+                       check=True, capture_output=True)
+    loaded = ModelCard.load(str(card))
+    assert loaded.text.strip() == "# tiny\n\nSome measured text."
+    assert loaded.data.pipeline_tag == "robotics" and "geeco-f" in loaded.data.tags
+    rates = {r.metric_name: r.metric_value for r in loaded.data.eval_results}
+    assert rates == {"reach success (%)": 99.0, "push success (%)": 62.5}
+    assert all(r.dataset_split == "test" for r in loaded.data.eval_results)
+    assert open(card).read().count("model-index:") == 1
+
+
+def test_training_curve_is_drawn_from_metrics_jsonl(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    with open(run / "metrics.jsonl", "w") as f:
+        for step in range(20, 401, 20):
+            f.write(json.dumps({"step": step, "loss": 1.0 / step, "lr": 1e-4}) + "\n")
+            if step % 200 == 0:
+                f.write(json.dumps({"val": {"step": step, "action": 2.0 / step}}) + "\n")
+    out = plots.training_curve(str(run), str(tmp_path / "curve.png"))
+    with open(out, "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_run_without_metrics_is_named(tmp_path):
+    with pytest.raises(FileNotFoundError, match="metrics.jsonl"):
+        plots.read_metrics(str(tmp_path))
+    (tmp_path / "metrics.jsonl").write_text("{not json\n")
+    with pytest.raises(ValueError, match=r"metrics.jsonl:1"):
+        plots.read_metrics(str(tmp_path))
