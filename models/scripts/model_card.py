@@ -81,15 +81,13 @@ def lr_text(cfg: dict) -> str:
     return "; ".join(parts)
 
 
-def card_wall_s(card: str) -> float:
-    """The total training wall time an earlier card states (its "in all" line, else its run's)."""
+def card_wall_s(card: str) -> float | None:
+    """The total training wall time an earlier card states (its "in all" line, else its run's);
+    None where no card with one lies beside the warm-start model."""
     text = open(card).read() if os.path.exists(card) else ""
     found = re.search(r"Training wall time in all: (\d+) s", text) or re.search(
         r"Wall time, s: (\d+)", text)
-    if not found:
-        raise SystemExit(f"{card}: no training wall time found; the card of a warm-start model "
-                         "must lie beside its .onnx")
-    return float(found.group(1))
+    return float(found.group(1)) if found else None
 
 
 def pct(m: dict) -> str:
@@ -198,11 +196,14 @@ def main() -> None:
     while link.get("init_from"):  # the warm-start chain, newest first
         if link["init_from"].endswith(".onnx"):  # an exported model: its card lies beside it
             base_wall = card_wall_s(link["init_from"][:-len(".onnx")] + ".md")
-            wall += base_wall
+            wall += base_wall or 0.0
+            told = (f"its own card beside it gives {base_wall:.0f} s of training in all"
+                    if base_wall is not None else
+                    "no card beside it, so its training time is not counted below")
             lines.append(
                 f"- Warm start: the exported model `{os.path.relpath(link['init_from'], ROOT)}` "
                 f"(step {link.get('init_from_step')}, trained on `{link.get('init_from_dataset')}`; "
-                f"its own card beside it gives {base_wall:.0f} s of training in all).")
+                f"{told}).")
             break
         base_dir = os.path.dirname(link["init_from"])
         base = _json(os.path.join(base_dir, "summary.json"))

@@ -1,0 +1,61 @@
+# Shared steps of the reproduction scripts beside this file; sourced, not run.
+#
+# Every step can be re-run: `hil_sim record` resumes a partly written dataset, `train --resume`
+# continues a run from its last.pt (or starts it), and a selection or evaluation whose output
+# exists is skipped. So a reproduction that is stopped (a session's end, Ctrl-C) goes on where
+# it stopped when its script is started again. Data goes to data/, runs to runs/reproduce/,
+# nothing in models/ is overwritten.
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
+cd "$ROOT"
+PY="$ROOT/.venv/bin/python"
+HIL="$ROOT/target/release/hil_sim"
+RUNS="runs/reproduce"
+
+stage() { echo; echo "== $(date -u +%H:%M:%S) $*"; }
+
+setup() {
+    stage "setup: packages, MuJoCo, .venv, release build"
+    bash scripts/setup.sh
+    cargo build --release --locked -p geeco -p hil_sim
+    mkdir -p "$RUNS" data
+}
+
+# record DATASET hil_sim-record-arguments...
+record() {
+    local name="$1"; shift
+    stage "record data/$name"
+    "$HIL" record "$@" --out "data/$name"
+}
+
+# train RUN train-arguments...   (the run goes to runs/reproduce/RUN)
+train() {
+    local run="$1"; shift
+    stage "train $RUNS/$run"
+    "$PY" -m geeco_models.train "$@" --out "$RUNS/$run" --resume --no-progress
+}
+
+# select RUN SCENARIO OUT.onnx candidates...   (60 validation trials each, both cores)
+select_model() {
+    local run="$1" scenario="$2" out="$3"; shift 3
+    stage "select among $*"
+    if [ -f "$out" ]; then echo "selected before: $out"; return; fi
+    "$PY" models/scripts/select_checkpoint.py --run "$RUNS/$run" --scenario "$scenario" \
+        --trials 60 --jobs 2 --out "$out" --candidates "$@"
+}
+
+# evaluate MODEL.onnx SCENARIO REPORT.json: the held-out test table, 200 trials, lockstep
+evaluate() {
+    local model="$1" scenario="$2" report="$3"
+    stage "evaluate $model on 200 held-out test tasks"
+    if [ -f "$report" ]; then echo "evaluated before: $report"; return; fi
+    "$HIL" eval --model "$model" --scenario "$scenario" --trials 200 --mode lockstep \
+        --split test --seed 7 --jobs 2 --report "$report"
+}
+
+# card MODEL.onnx RUN REPORT.json SCRIPT: the model card beside the model
+card() {
+    stage "model card ${1%.onnx}.md"
+    "$PY" models/scripts/model_card.py --onnx "$1" --run "$2" --eval "$3" --out "${1%.onnx}.md" \
+        --reproduce "$4"
+}

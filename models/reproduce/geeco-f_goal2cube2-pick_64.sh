@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Reproduces models/geeco-f_goal2cube2-pick_64.onnx from nothing: three recordings, a training
+# chain of three warm-started runs, closed-loop selection on the validation split after each
+# shipped stage, and the held-out table. The shipped chain trained for 261 min in all on this
+# project's 2-core machine (its card); recording 5000 episodes (3000 took 20 min) and the
+# selections add about an hour and a half. Re-run it to continue after a stop.
+#
+# The shipped chain stopped some runs early by wall time (train --max-minutes) across session
+# boundaries; this script runs every schedule to its end, so it reproduces the recipe, not the
+# exact weights. Its result lands in runs/reproduce/; compare its table with the card's.
+source "$(dirname "${BASH_SOURCE[0]}")/common.sh"
+MODEL=geeco-f_goal2cube2-pick_64
+F64=(--variant geeco-f --res 64 --lambda 1 --threads 2)   # bf16 from stage 2 on, as shipped
+setup
+
+# 1. From scratch on clean demonstrations.
+record goal2cube2-pick-64 --scenario goal2cube2-pick --episodes 1000 --res 64 --seed 7
+train f-pick-64 --data data/goal2cube2-pick-64 "${F64[@]}" --steps 30000 --lr 3e-4 --val-every 1000
+
+# 2. Fine-tuned on demonstrations with execution noise (DART): they show recoveries.
+record goal2cube2-pick-64-dart --scenario goal2cube2-pick --episodes 1000 --res 64 --seed 7 \
+    --noise 0.5 --noise-rate 0.3
+train f-pick-64-dart --data data/goal2cube2-pick-64-dart "${F64[@]}" --amp bf16 \
+    --steps 40000 --lr 1e-4 --init-from "$RUNS/f-pick-64/best.pt" --keep-every 4000 --val-every 2000
+select_model f-pick-64-dart goal2cube2-pick "$RUNS/base-$MODEL.onnx" \
+    step_16000.pt step_24000.pt step_32000.pt best.pt last.pt
+
+# 3. Three times the noisy data, lr decayed, warm-started from stage 2's selected model; the
+#    stage-2 model stays a candidate, so it is only replaced when validation says so.
+record goal2cube2-pick-64-dart3k --scenario goal2cube2-pick --episodes 3000 --res 64 --seed 7 \
+    --noise 0.5 --noise-rate 0.3
+train f-pick-64-dart3k --data data/goal2cube2-pick-64-dart3k "${F64[@]}" --amp bf16 \
+    --steps 19500 --lr 1e-4 --lr-decay-from 9500 --lr-final 1e-5 \
+    --init-from "$RUNS/base-$MODEL.onnx" \
+    --keep-every 4000 --val-every 2000
+select_model f-pick-64-dart3k goal2cube2-pick "$RUNS/$MODEL.onnx" \
+    step_12000.pt step_16000.pt last.pt "$RUNS/base-$MODEL.onnx"
+
+evaluate "$RUNS/$MODEL.onnx" goal2cube2-pick "$RUNS/eval_$MODEL.json"
+card "$RUNS/$MODEL.onnx" "$RUNS/f-pick-64-dart3k" "$RUNS/eval_$MODEL.json" \
+    "models/reproduce/$MODEL.sh"
+stage "done: $RUNS/$MODEL.onnx, table in $RUNS/eval_$MODEL.json" \
+    "(shipped: models/reports/eval_$MODEL.json)"

@@ -1,0 +1,58 @@
+#!/usr/bin/env bash
+# Reproduces models/geeco-f_goal2cube2-push_64.onnx from nothing: the pick-and-place model's
+# first stage as the warm start, four push recordings, three warm-started push runs with
+# closed-loop selection on the validation split after each, and the held-out table. The shipped
+# chain trained for 327 min in all on this project's 2-core machine (its card); recording
+# 11000 episodes (3000 took 20 min) and the selections add about two and a half hours. Re-run
+# it to continue after a stop.
+#
+# The shipped chain stopped some runs early by wall time (train --max-minutes) across session
+# boundaries; this script runs every schedule to its end, so it reproduces the recipe, not the
+# exact weights. Its result lands in runs/reproduce/; compare its table with the card's.
+source "$(dirname "${BASH_SOURCE[0]}")/common.sh"
+MODEL=geeco-f_goal2cube2-push_64
+F64=(--variant geeco-f --res 64 --lambda 1 --threads 2)   # bf16 from stage 2 on, as shipped
+NOISY=(--scenario goal2cube2-push --res 64 --seed 7 --noise 0.5 --noise-rate 0.3)
+setup
+
+# 1. The pick-and-place model's first stage (clean demonstrations) is the warm start.
+record goal2cube2-pick-64 --scenario goal2cube2-pick --episodes 1000 --res 64 --seed 7
+train f-pick-64 --data data/goal2cube2-pick-64 "${F64[@]}" --steps 30000 --lr 3e-4 --val-every 1000
+
+# 2. Pushing, on demonstrations with execution noise (DART).
+record goal2cube2-push-64-dart "${NOISY[@]}" --episodes 1000
+train f-push-64-dart --data data/goal2cube2-push-64-dart "${F64[@]}" --amp bf16 \
+    --steps 40000 --lr 1e-4 --init-from "$RUNS/f-pick-64/best.pt" --keep-every 4000 --val-every 2000
+select_model f-push-64-dart goal2cube2-push "$RUNS/base-$MODEL.onnx" \
+    step_24000.pt step_32000.pt best.pt last.pt
+
+# 3. Three times the noisy data, lr decayed.
+record goal2cube2-push-64-dart3k "${NOISY[@]}" --episodes 3000
+train f-push-64-dart3k --data data/goal2cube2-push-64-dart3k "${F64[@]}" --amp bf16 \
+    --steps 19500 --lr 1e-4 --lr-decay-from 9500 --lr-final 1e-5 \
+    --init-from "$RUNS/base-$MODEL.onnx" \
+    --keep-every 4000 --val-every 2000
+select_model f-push-64-dart3k goal2cube2-push "$RUNS/base2-$MODEL.onnx" \
+    step_12000.pt step_16000.pt last.pt "$RUNS/base-$MODEL.onnx"
+
+# 4. 6000 noisy episodes (the 3000 above, then 3000 more of the same seed) and 3000 with
+#    noise in the contact phases too.
+if [ ! -e data/goal2cube2-push-64-dart6k ]; then
+    cp -al data/goal2cube2-push-64-dart3k data/goal2cube2-push-64-dart6k
+    rm data/goal2cube2-push-64-dart6k/meta.json   # hard links: meta.json is rewritten, so copy it
+    cp data/goal2cube2-push-64-dart3k/meta.json data/goal2cube2-push-64-dart6k/
+fi
+record goal2cube2-push-64-dart6k "${NOISY[@]}" --episodes 6000
+record goal2cube2-push-64-dart3k-contact "${NOISY[@]}" --episodes 3000 --contact-noise 0.15
+train f-push-64-dart6k-contact --data data/goal2cube2-push-64-dart6k \
+    data/goal2cube2-push-64-dart3k-contact "${F64[@]}" --amp bf16 --steps 20000 --lr 1e-4 \
+    --lr-decay-from 10000 --lr-final 1e-5 --init-from "$RUNS/base2-$MODEL.onnx" \
+    --keep-every 4000 --val-every 2000
+select_model f-push-64-dart6k-contact goal2cube2-push "$RUNS/$MODEL.onnx" \
+    step_12000.pt step_16000.pt last.pt "$RUNS/base2-$MODEL.onnx"
+
+evaluate "$RUNS/$MODEL.onnx" goal2cube2-push "$RUNS/eval_$MODEL.json"
+card "$RUNS/$MODEL.onnx" "$RUNS/f-push-64-dart6k-contact" "$RUNS/eval_$MODEL.json" \
+    "models/reproduce/$MODEL.sh"
+stage "done: $RUNS/$MODEL.onnx, table in $RUNS/eval_$MODEL.json" \
+    "(shipped: models/reports/eval_$MODEL.json)"
