@@ -1,0 +1,101 @@
+"""The soak's table and latency histogram, from the files scripts/soak.sh leaves in OUT.
+
+    .venv/bin/python scripts/soak_report.py OUT MINUTES CONDITION...
+
+For each condition: the daemon's JSON report (OUT/COND.daemon.json) and cyclictest's histogram
+output on the daemon's core and on the camera's (OUT/COND.cyclictest.txt,
+OUT/COND.cyclictest-sim.txt). Writes OUT/soak.md (a Markdown table) and OUT/soak_latency.png
+(capture-to-command latency per condition, with cyclictest's wake-up latency on the daemon's
+core beside it, both on a log count axis).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+
+def cyclictest(path: str) -> dict:
+    """cyclictest -h output: the histogram (us -> count), its max, p99.9 and sample count."""
+    hist, mx = {}, None
+    with open(path) as f:
+        for line in f:
+            if line.startswith("#"):
+                if "Max Latencies" in line:
+                    mx = int(line.split(":")[1].split()[0])
+                continue
+            parts = line.split()
+            if len(parts) >= 2 and parts[0].isdigit() and int(parts[1]):
+                hist[int(parts[0])] = int(parts[1])
+    total = sum(hist.values())
+    if not total:
+        raise ValueError(f"{path}: no cyclictest samples")
+    acc, p999 = 0, None
+    for us in sorted(hist):
+        acc += hist[us]
+        if acc >= 0.999 * total:
+            p999 = us
+            break
+    return {"hist": hist, "max_ms": mx / 1000, "p999_ms": p999 / 1000, "n": total}
+
+
+def row(cond: str, d: dict, c: dict, cs: dict, minutes: float) -> str:
+    lat, jit, wake, mem = d["latency_ms"], d["release_jitter_ms"], d["wake_ms"], d["tick_memory"]
+    return (f"| {cond} | {d['ticks']} | {d['deadline_misses']} "
+            f"| {d['deadline_misses'] * 60 / minutes:.1f} "
+            f"| {lat['p50']:.2f} / {lat['p99']:.2f} / {lat['p999']:.2f} / {lat['max']:.2f} "
+            f"| {jit['p999']:.2f} / {jit['max']:.2f} | {wake['p999']:.2f} / {wake['max']:.2f} "
+            f"| {mem['system_allocations']} alloc, {mem['page_faults_minor']} / "
+            f"{mem['page_faults_major']} faults "
+            f"| {c['p999_ms']:.2f} / {c['max_ms']:.2f} ({c['n']}) "
+            f"| {cs['p999_ms']:.2f} / {cs['max_ms']:.2f} ({cs['n']}) |")
+
+
+def main(out: str, minutes: float, conditions: list[str]) -> None:
+    rows = ["| condition | ticks | misses | misses / h | latency p50 / p99 / p99.9 / max (ms) "
+            "| release jitter p99.9 / max (ms) | wake p99.9 / max (ms) | tick memory "
+            "| cyclictest, daemon's core: p99.9 / max (ms) (samples) "
+            "| cyclictest, camera's core: p99.9 / max (ms) (samples) |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    fig, axes = plt.subplots(1, len(conditions), figsize=(6 * len(conditions), 4.2), dpi=100,
+                             sharey=True, layout="constrained", squeeze=False)
+    for ax, cond in zip(axes[0], conditions):
+        d = json.load(open(f"{out}/{cond}.daemon.json"))
+        c = cyclictest(f"{out}/{cond}.cyclictest.txt")
+        cs = cyclictest(f"{out}/{cond}.cyclictest-sim.txt")
+        rows.append(row(cond, d, c, cs, minutes))
+        xs, ns = zip(*d["latency_histogram"])
+        # One line per non-empty bucket: the tails are single samples far apart.
+        ax.vlines(xs, 0.8, ns, color="#08519c", lw=1,
+                  label="daemon: capture to command (10 us buckets)")
+        cx = sorted(c["hist"])
+        ax.vlines([x / 1000 for x in cx], 0.8, [c["hist"][x] for x in cx],
+                  color="#d94801", lw=1,
+                  label="cyclictest: wake-up latency on the daemon's core (1 us buckets)")
+        deadline = d["config"]["loop"]["deadline_ms"]
+        ax.axvline(deadline, color="black", ls="--", lw=1, label=f"deadline {deadline:g} ms")
+        ax.set_yscale("log")
+        ax.set_xscale("log")  # cyclictest's microseconds and the daemon's milliseconds on one axis
+        ax.set_xlabel("ms (log scale)")
+        ax.set_title(f"{cond}: {d['ticks']} ticks, {d['deadline_misses']} misses, "
+                     f"p99.9 {d['latency_ms']['p999']:.2f} ms")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].set_ylabel("count (log scale)")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=2, frameon=False)
+    fig.suptitle(f"Soak, {minutes:g} min per condition, 25 Hz")
+    fig.savefig(f"{out}/soak_latency.png")
+    text = f"{minutes:g} min per condition\n\n" + "\n".join(rows) + "\n"
+    open(f"{out}/soak.md", "w").write(text)
+    print(text, end="")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) < 4:
+        raise SystemExit(__doc__)
+    main(sys.argv[1], float(sys.argv[2]), sys.argv[3:])
