@@ -23,8 +23,18 @@ if [ ! -x "$PY" ]; then
     python3 -m venv --system-site-packages "$VENV"
 fi
 
-if ! "$PY" -c "import geeco_models, torch, onnx, onnxruntime, safetensors, tqdm, matplotlib, huggingface_hub, pytest" 2>/dev/null; then
-    echo "setup_python: installing the Python package models/ into .venv (PyTorch, ONNX, onnxruntime, matplotlib, huggingface_hub, pytest)"
-    "$PY" -m pip install -q -e "./models[test]"
+# torchcodec (LeRobot's video decoder) loads the system's FFmpeg libraries.
+if ! ldconfig -p | grep -q "libavcodec\.so\."; then
+    echo "setup_python: installing FFmpeg's libraries (Debian package ffmpeg)"
+    SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+    $SUDO apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends ffmpeg
+fi
+if ! "$PY" -c "import geeco_models, torch, onnx, onnxruntime, safetensors, tqdm, matplotlib, huggingface_hub, pytest, ledataset, torchcodec, av" 2>/dev/null; then
+    echo "setup_python: installing the Python package models/ into .venv (PyTorch, ONNX, onnxruntime, matplotlib, huggingface_hub, LeRobot's dataset package, pytest)"
+    # lerobot-dataset without its declared requirements: they would downgrade numpy (see the
+    # lerobot group in models/pyproject.toml); the ones its import needs are in that group.
+    "$PY" -m pip install -q --no-deps lerobot-dataset==0.4.4
+    "$PY" -m pip install -q -e "./models[test,lerobot]"
 fi
 echo "setup_python: ready ($PY)"

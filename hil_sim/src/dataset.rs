@@ -21,6 +21,13 @@ pub const FORMAT: &str = "geeco-demos";
 pub const VERSION: u32 = 1;
 pub const META_FILE: &str = "meta.json";
 pub const EPISODE_DIR: &str = "episodes";
+/// Frames (control steps) per second of every recording: one frame per 40 ms control step
+/// (`control::CONTROL_DT`).
+pub const FPS: u32 = 25;
+
+fn default_fps() -> u32 {
+    FPS
+}
 
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
@@ -143,6 +150,10 @@ pub struct Meta {
     pub scenario: String,
     pub res: usize,
     pub steps: u32,
+    /// Frames per second (absent in datasets recorded before it was written: they were
+    /// recorded at the same 25 Hz).
+    #[serde(default = "default_fps")]
+    pub fps: u32,
     pub seed: u64,
     /// Execution noise of the expert (absent in datasets recorded before it existed: none).
     #[serde(default)]
@@ -174,6 +185,7 @@ impl Meta {
             scenario: scenario.into(),
             res,
             steps,
+            fps: FPS,
             seed,
             noise,
             on_policy: None,
@@ -300,8 +312,10 @@ pub struct EpisodeData {
     /// On-policy episodes only: the target image the controller was given ([R, R, 3]); an
     /// expert demonstration's target image is its last frame.
     pub target: Option<Vec<u8>>,
-    /// On-policy episodes only: the command actually executed at each step (the policy's or,
-    /// with probability beta, the expert's), beside the expert's label in `cmd`.
+    /// The command actually executed at each step, beside the label in `cmd`: on-policy
+    /// episodes (the policy's or, with probability beta, the expert's) and expert recordings
+    /// with execution noise (the noise-perturbed command); absent where the label was
+    /// executed as it is.
     pub executed: Option<Vec<[f32; 4]>>,
 }
 
@@ -569,4 +583,22 @@ pub fn verify(dir: &Path) -> Result<Verification, DatasetError> {
         }
     }
     Ok(Verification { meta, good, bad })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fps_is_the_control_rate_and_an_old_meta_json_without_it_reads_as_25() {
+        assert_eq!((1.0 / crate::control::CONTROL_DT).round() as u32, FPS);
+        let fresh = Meta::new("goal2cube2-pick", 64, 100, 7, ActionNoise::NONE);
+        assert_eq!(fresh.fps, 25);
+        let text = serde_json::to_string(&fresh).unwrap();
+        assert!(text.contains(r#""fps":25"#), "{text}");
+        let old = r#"{"format": "geeco-demos", "version": 1, "scenario": "goal2cube2-pick",
+            "res": 64, "steps": 100, "seed": 7, "episodes": []}"#;
+        let parsed: Meta = serde_json::from_str(old).unwrap();
+        assert_eq!(parsed, fresh);
+    }
 }

@@ -13,16 +13,17 @@ pub const RECORD_STEPS: u32 = 100;
 /// Episode length when evaluating a controller (8 s).
 pub const EVAL_STEPS: u32 = 200;
 
-/// Runs the scripted expert on `spec` for `steps` commands. `on_step(sim, step, action)` sees
-/// each state before its command is applied (what a recorder stores), with the expert's clean
-/// command; the simulation executes it perturbed by `noise`. Metrics cover the `steps + 1`
-/// states from the reset to after the last command.
+/// Runs the scripted expert on `spec` for `steps` commands. `on_step(sim, step, label,
+/// executed)` sees each state before its command is applied (what a recorder stores), with the
+/// expert's clean command (the label) and the command the simulation then executes: the label
+/// perturbed by `noise`, equal to it without noise. Metrics cover the `steps + 1` states from
+/// the reset to after the last command.
 pub fn run_expert<E>(
     sim: &mut Sim,
     spec: &EpisodeSpec,
     steps: u32,
     noise: ActionNoise,
-    mut on_step: impl FnMut(&mut Sim, u32, &Action) -> Result<(), E>,
+    mut on_step: impl FnMut(&mut Sim, u32, &Action, &Action) -> Result<(), E>,
 ) -> Result<EpisodeResult, E> {
     sim.reset(spec);
     let mut expert = Expert::new(sim.kit());
@@ -32,8 +33,9 @@ pub fn run_expert<E>(
         let truth = sim.truth();
         metrics.update(&truth);
         let action = expert.act(&truth);
-        on_step(sim, step, &action)?;
-        sim.step(&noise.perturb(action, expert.in_transit(), &mut rng));
+        let executed = noise.perturb(action, expert.in_transit(), &mut rng);
+        on_step(sim, step, &action, &executed)?;
+        sim.step(&executed);
     }
     metrics.update(&sim.truth());
     Ok(metrics.result())

@@ -211,7 +211,7 @@ fn run_expert_cmd(
             &spec,
             steps,
             ActionNoise::NONE,
-            |_, _, _| Ok::<(), SimError>(()),
+            |_, _, _, _| Ok::<(), SimError>(()),
         )?);
     }
     let skill = sim.kit().skill;

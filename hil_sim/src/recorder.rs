@@ -106,7 +106,10 @@ impl DatasetSlot {
     }
 }
 
-/// Records one episode; returns its data and the expert's result.
+/// Records one episode; returns its data and the expert's result. With noise, `data.executed`
+/// holds the command each step executed (the label perturbed, as `Action::to_row`, before the
+/// simulator's clipping) beside the clean label in `data.cmd`; without noise the two are equal
+/// and `executed` is left out, so noise-free recordings keep the bytes they always had.
 pub fn record_episode(
     sim: &mut Sim,
     cam: &mut Camera,
@@ -115,11 +118,16 @@ pub fn record_episode(
     noise: ActionNoise,
 ) -> Result<(EpisodeData, EpisodeResult), SimError> {
     let mut data = EpisodeData::with_capacity(steps as usize, cam.res());
-    let result = run_expert(sim, spec, steps, noise, |sim, _step, action| {
+    let mut executed = Vec::with_capacity(steps as usize);
+    let result = run_expert(sim, spec, steps, noise, |sim, _step, label, done| {
         let (truth, joints) = (sim.truth(), sim.joints());
-        data.push_step(cam.render(sim)?, joints, &truth, action);
+        data.push_step(cam.render(sim)?, joints, &truth, label);
+        executed.push(done.to_row());
         Ok::<(), SimError>(())
     })?;
+    if !noise.is_none() {
+        data.executed = Some(executed);
+    }
     Ok((data, result))
 }
 
@@ -255,4 +263,30 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordSummary> {
     bar.finish_and_clear();
     summary.elapsed = start.elapsed();
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// With noise, `executed` is the label plus the noise (the gripper never perturbed); without
+    /// noise it is left out.
+    #[test]
+    fn a_noisy_recording_keeps_the_executed_command_beside_the_label() {
+        let scenario = Scenario::Goal2Cube2Pick;
+        let noise = ActionNoise::new(0.5, 0.5).unwrap().with_contact(0.2).unwrap();
+        let spec = EpisodeSpec::with_task(scenario, 11, TaskSpec { object: 1, goal: 0 });
+        let steps = 60;
+        let mut sim = Sim::new(scenario).unwrap();
+        let mut cam = Camera::new(&sim, 16).unwrap();
+        let (clean, _) =
+            record_episode(&mut sim, &mut cam, &spec, steps, ActionNoise::NONE).unwrap();
+        assert!(clean.executed.is_none());
+        let (noisy, _) = record_episode(&mut sim, &mut cam, &spec, steps, noise).unwrap();
+        let executed = noisy.executed.expect("a noisy recording stores what it executed");
+        assert_eq!(executed.len(), steps as usize);
+        let moved = executed.iter().zip(&noisy.cmd).filter(|(e, c)| e != c);
+        assert!(moved.count() > 0, "the noise perturbs some steps");
+        assert!(executed.iter().zip(&noisy.cmd).all(|(e, c)| e[3] == c[3]));
+    }
 }

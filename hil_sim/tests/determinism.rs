@@ -54,7 +54,7 @@ fn reset_clears_the_previous_episode() {
         &EpisodeSpec::from_seed(scenario, 99),
         50,
         ActionNoise::NONE,
-        |_, _, _| Ok::<(), SimError>(()),
+        |_, _, _, _| Ok::<(), SimError>(()),
     )
     .unwrap();
     sim.reset(&EpisodeSpec::from_seed(scenario, 5));
@@ -80,7 +80,7 @@ fn expert_run(seed: u64, noise: ActionNoise) -> (Vec<[f64; 3]>, Vec<[f64; 3]>, b
         &EpisodeSpec::from_seed(scenario, seed),
         RECORD_STEPS,
         noise,
-        |sim, _, action| {
+        |sim, _, action, _| {
             path.push(sim.truth().ee);
             labels.push(action.delta);
             Ok::<(), SimError>(())

@@ -78,8 +78,18 @@ SPEC = {  # name -> (dtype, trailing shape given R)
 NEEDS = {"geeco-f": ("dyn", "diff"), "geeco-d": ("diff",), "geeco-r": (), "e2evmc": ()}
 
 
+#: Frames per second of a recording whose meta.json has no ``fps`` (written before the key
+#: existed; every recording so far is one frame per 40 ms control step).
+DEFAULT_FPS = 25
+
+
 class CorruptEpisode(Exception):
     pass
+
+
+def meta_fps(meta: dict) -> int:
+    """The dataset's frame rate: ``meta.json``'s ``fps``, 25 where an older file has none."""
+    return int(meta.get("fps", DEFAULT_FPS))
 
 
 def load_meta(root: str) -> dict:
@@ -192,8 +202,10 @@ def read_episode(root: str, entry: dict, res: int, steps: int | None = None,
         raise CorruptEpisode(f"{path}: only {t_len} steps")
     if steps is not None and t_len != steps:
         raise CorruptEpisode(f"{path}: {t_len} steps, meta.json says {steps}")
+    # target: on-policy episodes only (hil_sim collect); executed: on-policy episodes and noisy
+    # expert recordings (hil_sim record --noise), absent where the label was executed as is.
     optional = {"target": (np.uint8, (res, res, 3)), "executed": (np.float32, (t_len, 4))}
-    for name, (dt, shape) in optional.items():  # on-policy episodes only (hil_sim collect)
+    for name, (dt, shape) in optional.items():
         if name in tensors and (tensors[name].dtype != dt or tensors[name].shape != shape):
             raise CorruptEpisode(f"{path}: {name} is {tensors[name].dtype} {tensors[name].shape}, "
                                  f"expected {np.dtype(dt)} {shape}")

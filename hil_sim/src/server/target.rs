@@ -19,7 +19,7 @@ pub fn target_image(
         spec,
         RECORD_STEPS,
         ActionNoise::NONE,
-        |sim, step, _| {
+        |sim, step, _, _| {
             if step + 1 == RECORD_STEPS {
                 frame = cam.render(sim)?.to_vec();
             }
