@@ -7,12 +7,11 @@
 //! | [`daemon`] | child processes: the daemon, shard copies of `hil_sim` |
 //! | [`orchestrate`] | one shard end to end (daemon, serving, failure handling), and `--jobs` |
 //! | [`report`] | the JSON report, merging shards, the printed table |
-//! | [`video`], [`plot`], [`font`] | episode GIFs and the latency histogram PNG |
+//! | [`video`], [`chart`] | episode GIFs and the latency histogram PNG (drawn with plotters) |
 
+pub mod chart;
 pub mod daemon;
-pub mod font;
 pub mod orchestrate;
-pub mod plot;
 pub mod report;
 pub mod trials;
 pub mod video;
@@ -210,12 +209,12 @@ pub fn run(args: &EvalArgs) -> Result<EvalReport, EvalError> {
         if let (Some(dir), Some(stats)) = (&args.video, report.daemon_stats()) {
             let path = dir.join("latency_histogram.png");
             let title = format!(
-                "{} {} PX, {}",
+                "{} {} px, {}",
                 stats.model["variant"].as_str().unwrap_or("?"),
                 report.res,
                 report.scenario
             );
-            plot::latency_histogram_png(&path, &stats, &title)?;
+            chart::latency_histogram_png(&path, &stats, &title)?;
             log::info!("wrote {}", path.display());
         }
     }
