@@ -37,4 +37,9 @@ if ! "$PY" -c "import geeco_models, torch, onnx, onnxruntime, safetensors, tqdm,
     "$PY" -m pip install -q --no-deps lerobot-dataset==0.4.4
     "$PY" -m pip install -q -e "./models[test,lerobot]"
 fi
+# The Gymnasium environment's build tool and runtime (scripts/test.sh builds the package).
+if ! "$PY" -c "import gymnasium" 2>/dev/null || [ ! -x "$VENV/bin/maturin" ]; then
+    echo "setup_python: installing maturin and gymnasium into .venv"
+    "$PY" -m pip install -q "maturin>=1.9.4,<2" "gymnasium>=1.0"
+fi
 echo "setup_python: ready ($PY)"

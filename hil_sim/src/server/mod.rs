@@ -25,7 +25,7 @@
 
 mod error;
 mod gate;
-mod target;
+pub mod target;
 
 use std::time::Duration;
 
