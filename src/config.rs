@@ -34,9 +34,10 @@ pub struct LoopConfig {
     pub poll_us: u64,
     /// Interval of the controller's status heartbeat, ms.
     pub heartbeat_ms: f64,
-    /// Frames captured sooner than this after the previous accepted one are refused (a robot
-    /// flooding the bus would shrink the window's span below the trained K periods), ms;
-    /// 0 accepts any rate (lockstep, where frames come as fast as commands).
+    /// Frames that come faster than one per this much capture time, on average, are refused
+    /// (a robot flooding the bus would shrink the window's span below the trained K periods);
+    /// a burst of two (a late frame and the on-time one after it) is accepted, ms. 0 accepts
+    /// any rate (lockstep, where frames come as fast as commands).
     pub min_frame_interval_ms: f64,
 }
 

@@ -46,10 +46,36 @@ pub struct Controller {
     tasks_seq: SeqTracker,
     /// Publish time of the last accepted task (0: none yet).
     last_task_ns: u64,
-    /// Shortest capture interval between two accepted frames, ns (0: no limit).
-    min_frame_interval_ns: u64,
-    /// Capture time of the last accepted frame of this task.
-    last_capture_ns: Option<u64>,
+    frame_rate: FrameRate,
+}
+
+/// The frame-rate guard: a token bucket of two frames over capture time (see
+/// [`Controller::set_min_frame_interval_ns`]).
+#[derive(Debug, Clone, Copy, Default)]
+struct FrameRate {
+    /// Shortest mean capture interval of accepted frames, ns (0: no limit).
+    interval_ns: u64,
+    /// Capture time of the last accepted frame of this task, and the credit left after it (ns
+    /// of capture time, at most two intervals' worth).
+    last: Option<(u64, u64)>,
+}
+
+impl FrameRate {
+    /// The credit a frame captured at `capture_ns` would leave, or why it comes too soon.
+    fn check(&self, capture_ns: u64) -> Result<u64, Rejection> {
+        let Some((prev, left)) = self.last else {
+            return Ok(self.interval_ns);
+        };
+        let gap_ns = capture_ns.saturating_sub(prev);
+        let credit = left.saturating_add(gap_ns).min(2 * self.interval_ns);
+        credit
+            .checked_sub(self.interval_ns)
+            .ok_or(Rejection::TooSoon { gap_ns })
+    }
+
+    fn accept(&mut self, capture_ns: u64, left: u64) {
+        self.last = Some((capture_ns, left));
+    }
 }
 
 impl Controller {
@@ -65,17 +91,20 @@ impl Controller {
             frames_seq: SeqTracker::default(),
             tasks_seq: SeqTracker::default(),
             last_task_ns: 0,
-            min_frame_interval_ns: 0,
-            last_capture_ns: None,
+            frame_rate: FrameRate::default(),
             policy,
         }
     }
 
-    /// Frames captured sooner than `ns` after the previous accepted one are refused, so the
-    /// K-frame window keeps spanning the time the policy was trained on (K periods), whatever
-    /// rate the robot publishes at. 0 (the default) accepts any rate: lockstep runs.
+    /// Frames that come faster than one per `ns` of capture time, on average, are refused, so
+    /// the K-frame window keeps spanning about the time the policy was trained on (K periods),
+    /// whatever rate the robot publishes at. A token bucket of two frames: capture time earns
+    /// credit, up to `2 ns`, and each accepted frame spends `ns` of it. So a sustained flood is
+    /// cut to one frame per `ns`, while a frame that comes late (a stalled camera) and the
+    /// on-time one right after it are both accepted, which a plain minimum gap would refuse.
+    /// 0 (the default) accepts any rate: lockstep runs.
     pub fn set_min_frame_interval_ns(&mut self, ns: u64) {
-        self.min_frame_interval_ns = ns;
+        self.frame_rate.interval_ns = ns;
     }
 
     pub fn policy(&self) -> &Policy {
@@ -127,7 +156,7 @@ impl Controller {
         self.ring.clear();
         self.policy.reset();
         self.frames_seq.reset();
-        self.last_capture_ns = None;
+        self.frame_rate.last = None;
         self.episode = Some(task.episode);
         Ok(start)
     }
@@ -155,14 +184,9 @@ impl Controller {
                 expected,
             });
         }
-        if let Some(prev) = self.last_capture_ns {
-            let gap_ns = obs.capture_ns.saturating_sub(prev);
-            if gap_ns < self.min_frame_interval_ns {
-                return Err(Rejection::TooSoon { gap_ns });
-            }
-        }
+        let left = self.frame_rate.check(obs.capture_ns)?;
         self.frames_seq.accept(obs.header.seq)?;
-        self.last_capture_ns = Some(obs.capture_ns);
+        self.frame_rate.accept(obs.capture_ns, left);
         self.ring.push(obs.pixels(), &obs.joints);
         Ok(FrameInfo {
             seq: obs.header.seq,
@@ -244,3 +268,57 @@ pub fn stop_output(last: Option<PolicyOutput>) -> PolicyOutput {
 
 /// Flags of a stop command.
 pub const STOP_FLAGS: u32 = cmd_flags::SAFE_STOP;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+
+    /// Which of the frames captured at these times (ms) the guard accepts, at 20 ms.
+    fn accepted(captures_ms: &[f64]) -> Vec<bool> {
+        let mut g = FrameRate {
+            interval_ns: 20 * MS,
+            last: None,
+        };
+        captures_ms
+            .iter()
+            .map(|&t| {
+                let t = (t * MS as f64) as u64;
+                g.check(t).map(|left| g.accept(t, left)).is_ok()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_steady_camera_is_always_accepted() {
+        let times: Vec<f64> = (0..100).map(|i| 40.0 * i as f64).collect();
+        assert!(accepted(&times).iter().all(|&a| a));
+    }
+
+    #[test]
+    fn a_late_frame_and_the_on_time_one_after_it_are_both_accepted() {
+        // Frame 3 comes 28 ms late (a stalled camera): 12 ms before frame 4, which is on time.
+        assert!(accepted(&[0.0, 40.0, 80.0, 148.0, 160.0, 200.0])
+            .iter()
+            .all(|&a| a));
+    }
+
+    #[test]
+    fn a_flood_is_cut_to_one_frame_per_interval() {
+        // 2.5 ms apart for 1 s: 400 frames, of which the guard passes the first two and then
+        // one per 20 ms.
+        let times: Vec<f64> = (0..400).map(|i| 2.5 * i as f64).collect();
+        let n = accepted(&times).iter().filter(|&&a| a).count();
+        assert!((50..=52).contains(&n), "{n} accepted");
+    }
+
+    #[test]
+    fn no_interval_accepts_any_rate() {
+        let mut g = FrameRate::default();
+        for t in [0, 1, 1, 2] {
+            let left = g.check(t).unwrap();
+            g.accept(t, left);
+        }
+    }
+}

@@ -597,7 +597,7 @@ impl fmt::Display for Rejection {
             }
             Rejection::TooSoon { gap_ns } => write!(
                 f,
-                "frame captured {:.3} ms after the previous one, sooner than loop.min_frame_interval_ms",
+                "frame captured {:.3} ms after the last accepted one: more frames than loop.min_frame_interval_ms allows",
                 gap_ns as f64 / 1e6
             ),
             Rejection::FutureCapture { ahead_ns } => write!(

@@ -451,8 +451,8 @@ fn a_second_robot_on_the_same_prefix_is_refused_while_the_first_lives() {
 
 /// A robot that floods the bus (frames 2 ms apart, where the loop expects one every 40 ms)
 /// would shrink the K-frame window to a fraction of the time the policy was trained on:
-/// with `loop.min_frame_interval_ms`, frames sooner than that after the last accepted one
-/// are refused as `too_soon` and never answered.
+/// with `loop.min_frame_interval_ms`, frames beyond one per that interval (after a burst of
+/// two) are refused as `too_soon` and never answered.
 #[test]
 fn a_frame_flood_is_refused_frame_by_frame() {
     let prefix = format!("geeco-test-{}-flood", std::process::id());
@@ -481,7 +481,7 @@ fn a_frame_flood_is_refused_frame_by_frame() {
     while next_command(&ports, Duration::from_millis(300)).is_some() {
         answered += 1;
     }
-    // About 50 ms of frames: one accepted every 20 ms at most, the rest refused.
+    // About 50 ms of frames: a burst of two, then one per 20 ms at most; the rest refused.
     assert!(
         (1..=4).contains(&answered),
         "{answered} answered; log:\n{}",
