@@ -76,7 +76,8 @@ pub struct ServeConfig {
 }
 
 /// Realtime: the command for a step must have arrived this long before the next tick, leaving
-/// time to step the physics and render the next frame.
+/// time to step the physics and render the next frame (0.6 ms and 0.8 to 2.0 ms at 64 to 256 px
+/// on the project's machine, `hil_sim bench`).
 const STEP_MARGIN: Duration = Duration::from_millis(4);
 /// Poll interval while waiting for a command.
 const POLL: Duration = Duration::from_micros(200);
@@ -550,7 +551,8 @@ impl Server {
             &gate.counters,
         )?;
         let period = (CONTROL_DT * 1e9) as u64;
-        let mut tick = mono_ns();
+        // The current frame's tick; the first is when the first frame is ready.
+        let mut tick = 0;
         let mut last: Option<(Action, u64)> = None;
         // The episode's state: kept current in `self.progress` after every step.
         let mut p = Progress {
@@ -574,6 +576,9 @@ impl Server {
             // The camera fires on the tick, as a triggered camera would: the frame is rendered
             // ahead (the state does not change until the step below), so the frame's release
             // does not carry the render time's spread.
+            if step == 0 {
+                tick = mono_ns();
+            }
             if cfg.mode == Mode::Realtime {
                 sleep_until_ns(tick);
             }
