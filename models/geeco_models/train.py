@@ -64,6 +64,8 @@ def git_commit() -> str:
 
 # Arguments a --config file does not supply: where this run goes and whether it continues.
 NOT_FROM_CONFIG = ("config", "out", "resume")
+# Settings of one session, not of the recipe: a re-run gets its own.
+NOT_SAVED = NOT_FROM_CONFIG + ("max_minutes", "no_progress")
 def args_of_config(path: str) -> dict:
     """The training arguments a run's config.json was made with: its ``args`` (written since
     --config exists), or else what older configs hold under argument names. Paths stay as
@@ -81,7 +83,11 @@ def args_of_config(path: str) -> dict:
         saved["data"] = [saved["data"]]
     if isinstance(saved.get("channels_last"), bool):  # older configs saved the choice made
         saved["channels_last"] = "yes" if saved["channels_last"] else "no"
-    return {k: v for k, v in saved.items() if k in _ARG_DESTS and k not in NOT_FROM_CONFIG}
+    # An older config's null means "not used" (lr_final without decay): the argument's own
+    # default stands for it.
+    defaults = build_parser().parse_args(["--data", "x", "--steps", "1", "--out", "x"])
+    return {k: v for k, v in saved.items() if k in _ARG_DESTS and k not in NOT_SAVED
+            and not (v is None and getattr(defaults, k) is not None)}
 
 
 def parse_args(argv=None):
@@ -343,6 +349,7 @@ def main(argv=None):
 
     channels_last = {"auto": dev.type == "cpu", "yes": True, "no": False}[args.channels_last]
     net_cfg = NetConfig(variant=args.variant, res=args.res, width=args.width, hidden=args.hidden)
+    init_from = os.path.abspath(args.init_from) if args.init_from else None
     run_cfg = {
         "variant": args.variant, "res": args.res, "width": args.width, "hidden": args.hidden,
         "k": net_cfg.k, "lam": args.lam, "batch": args.batch, "seq_len": args.seq_len,
@@ -358,11 +365,10 @@ def main(argv=None):
         "selection": "lowest validation action loss (MSE dee + CE grip)",
         "aux_frame_training": "normalised: (q_world - aux_centre) / aux_scale",
         "channels_last": channels_last, "amp": args.amp,
-        "init_from": os.path.abspath(args.init_from) if args.init_from else None,
-        # Every argument, paths absolute: `train --config config.json --out NEW` re-runs it.
-        "args": {**{k: v for k, v in vars(args).items() if k not in NOT_FROM_CONFIG},
-                 "data": [os.path.abspath(d) for d in args.data],
-                 "init_from": os.path.abspath(args.init_from) if args.init_from else None},
+        "init_from": init_from,
+        # The recipe, paths absolute: `train --config config.json --out NEW` re-runs it.
+        "args": {**{k: v for k, v in vars(args).items() if k not in NOT_SAVED},
+                 "data": [os.path.abspath(d) for d in args.data], "init_from": init_from},
     }
     if resume:
         with open(cfg_path) as f:

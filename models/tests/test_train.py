@@ -208,14 +208,18 @@ def test_a_saved_config_reruns_the_same_recipe(dataset_dir, tmp_path):
 
 
 def test_a_config_from_before_args_were_saved_still_reruns(dataset_dir, tmp_path):
-    run(dataset_dir, tmp_path / "a", 4)
+    run(dataset_dir, tmp_path / "a", 4, "--max-minutes", "30")
     cfg = json.load(open(tmp_path / "a" / "config.json"))
+    assert "max_minutes" not in cfg["args"]  # a session's time limit is not part of the recipe
     del cfg["args"]
+    assert cfg["lr_final"] is None  # no decay: older configs say null
     old = tmp_path / "old.json"
     old.write_text(json.dumps(cfg))
     args = train.parse_args(["--config", str(old), "--out", str(tmp_path / "b")])
     assert (args.steps, args.res, args.hidden, args.lam) == (4, 16, 32, 1.0)
     assert args.data == [os.path.abspath(dataset_dir)] and args.channels_last in ("yes", "no")
+    assert args.lr_final == 1e-5 and args.max_minutes is None
+    assert train.main(["--config", str(old), "--out", str(tmp_path / "b")]) == 0
 
 
 def test_a_bad_config_is_refused_by_name(tmp_path):
