@@ -11,6 +11,7 @@ cd "$ROOT"
 PY="$ROOT/.venv/bin/python"
 HIL="$ROOT/target/release/hil_sim"
 RUNS="runs/reproduce"
+SCRIPT="$(realpath --relative-to="$ROOT" "${BASH_SOURCE[1]}")"   # the script that sourced this
 
 stage() { echo; echo "== $(date -u +%H:%M:%S) $*"; }
 
@@ -35,13 +36,20 @@ train() {
     "$PY" -m geeco_models.train "$@" --out "$RUNS/$run" --resume --no-progress
 }
 
-# select RUN SCENARIO OUT.onnx candidates...   (60 validation trials each, both cores)
+# select RUN SCENARIO OUT.onnx candidates...   (60 validation trials each, both cores); the
+# selected model gets a card from its validation report, so that a later stage warm-started
+# from it counts its training time.
 select_model() {
     local run="$1" scenario="$2" out="$3"; shift 3
     stage "select among $*"
-    if [ -f "$out" ]; then echo "selected before: $out"; return; fi
+    # The card is written last: without it, a selection that stopped midway runs again.
+    if [ -f "${out%.onnx}.md" ]; then echo "selected before: $out"; return; fi
     "$PY" models/scripts/select_checkpoint.py --run "$RUNS/$run" --scenario "$scenario" \
         --trials 60 --jobs 2 --out "$out" --candidates "$@"
+    local report
+    report="$("$PY" -c 'import json, sys; print(json.load(open(sys.argv[1]))["selected"]["report"])' \
+        "$RUNS/$run/selection.json")"
+    card "$out" "$RUNS/$run" "$report"
 }
 
 # evaluate MODEL.onnx SCENARIO REPORT.json: the held-out test table, 200 trials, lockstep
@@ -53,9 +61,9 @@ evaluate() {
         --split test --seed 7 --jobs 2 --report "$report"
 }
 
-# card MODEL.onnx RUN REPORT.json SCRIPT: the model card beside the model
+# card MODEL.onnx RUN REPORT.json: the model card beside the model
 card() {
-    stage "model card ${1%.onnx}.md"
-    "$PY" models/scripts/model_card.py --onnx "$1" --run "$2" --eval "$3" --out "${1%.onnx}.md" \
-        --reproduce "$4"
+    stage "model card for $1"
+    "$PY" models/scripts/model_card.py --onnx "$1" --run "$2" --eval "$3" \
+        --out "${1%.onnx}.md" --reproduce "$SCRIPT"
 }

@@ -37,7 +37,6 @@ select_model f-pick-64-dart3k goal2cube2-pick "$RUNS/$MODEL.onnx" \
     step_12000.pt step_16000.pt last.pt "$RUNS/base-$MODEL.onnx"
 
 evaluate "$RUNS/$MODEL.onnx" goal2cube2-pick "$RUNS/eval_$MODEL.json"
-card "$RUNS/$MODEL.onnx" "$RUNS/f-pick-64-dart3k" "$RUNS/eval_$MODEL.json" \
-    "models/reproduce/$MODEL.sh"
+card "$RUNS/$MODEL.onnx" "$RUNS/f-pick-64-dart3k" "$RUNS/eval_$MODEL.json"
 stage "done: $RUNS/$MODEL.onnx, table in $RUNS/eval_$MODEL.json" \
     "(shipped: models/reports/eval_$MODEL.json)"

@@ -121,18 +121,23 @@ def card_data(onnx_path: str, meta: dict, evals: list[dict]) -> ModelCardData:
     variant = meta.get("geeco.variant", "geeco")
     return ModelCardData(
         model_name=os.path.basename(onnx_path)[:-len(".onnx")],
-        license="other", license_name="mit-or-apache-2.0",
-        license_link="https://spdx.org/licenses/MIT.html",
+        license="other", license_name="mit-or-apache-2.0", license_link="../LICENSE",
         library_name="onnx", pipeline_tag="robotics",
         tags=["robotics", "imitation-learning", "visuomotor-control", "goal-conditioned",
               "mujoco", "onnx", "tract", variant, "dynamic-images"],
-        datasets=[meta["geeco.dataset"]] if meta.get("geeco.dataset") else None,
+        datasets=hub_datasets(meta.get("geeco.dataset", "")) or None,
         metrics=["success_rate"], eval_results=results or None)
+
+
+def hub_datasets(dataset_id: str) -> list[str]:
+    """Hub-style ids (``geeco/<folder>``, as ``to_lerobot --repo-id`` would name an export) of
+    the data folders in a model's dataset id: ``folder:scenario:r64:n3000:hash``, several joined
+    by ``+``."""
+    return [f"geeco/{part.split(':')[0]}" for part in dataset_id.split("+") if part]
 
 
 def write_card(path: str, data: ModelCardData, body: str) -> None:
     card = ModelCard(f"---\n{data.to_yaml()}\n---\n\n{body.lstrip()}")
-    card.validate = None  # validation asks the Hub over the network; the YAML is checked below
     ModelCard(str(card))  # parses the front matter back: a malformed one raises here
     card.save(path)
 
@@ -239,13 +244,14 @@ def main() -> None:
                          + " | ".join(f"{100 * c[m]:.0f} %" for m in order) + " |")
     else:
         lines.append(f"{cfg.get('selection')}.")
-    lines += ["", "## Closed-loop success (hil_sim eval, held-out test split)", ""]
+    lines += ["", "## Closed-loop success (hil_sim eval)", ""]
     for r in evals:
         m = r["metrics"]
         names = [n for n in ("reach", "pick", "place", "push") if n in m]
         lat = r.get("latency_ms", {})
         lines += [
-            f"`{r['scenario']}`, {r['trials']} trials, {r['mode']}, complete: {r.get('complete')}",
+            f"`{r['scenario']}`, {r.get('split', 'test')} split of seed {r.get('seed')}, "
+            f"{r['trials']} trials, {r['mode']}, complete: {r.get('complete')}",
             "",
             "| " + " | ".join(names) + " |",
             "| " + " | ".join("---" for _ in names) + " |",

@@ -59,3 +59,12 @@ def test_a_run_without_metrics_is_named(tmp_path):
     (tmp_path / "metrics.jsonl").write_text("{not json\n")
     with pytest.raises(ValueError, match=r"metrics.jsonl:1"):
         plots.read_metrics(str(tmp_path))
+
+
+def test_dataset_ids_become_hub_style_ids():
+    spec = importlib.util.spec_from_file_location("model_card", SCRIPT)
+    model_card = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(model_card)
+    both = "push-64-dart6k:goal2cube2-push:r64:n6000:ab12+push-64-contact:goal2cube2-push:r64:n3000:cd34"
+    assert model_card.hub_datasets(both) == ["geeco/push-64-dart6k", "geeco/push-64-contact"]
+    assert model_card.hub_datasets("") == []
