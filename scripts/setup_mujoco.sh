@@ -8,8 +8,9 @@
 set -euo pipefail
 
 MUJOCO_VERSION=3.17.0
-RUST_MIN=1.95               # the rust-version in Cargo.toml; the locked mujoco-rs 7 needs it
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+# Cargo.toml's rust-version: what the locked dependencies (mujoco-rs 7) need.
+RUST_MIN="$(sed -n 's/^rust-version *= *"\(.*\)"/\1/p' "$ROOT/Cargo.toml")"
 LIB_DIR="$ROOT/.mujoco/lib"
 DL_DIR="${MUJOCO_WHEEL_DIR:-$ROOT/.mujoco/wheel}"
 SO="libmujoco.so.$MUJOCO_VERSION"

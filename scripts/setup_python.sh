@@ -24,7 +24,7 @@ if [ ! -x "$PY" ]; then
 fi
 
 # torchcodec (LeRobot's video decoder) loads the system's FFmpeg libraries.
-if ! ldconfig -p | grep -q "libavcodec\.so\."; then
+if ! compgen -G "/usr/lib/*/libavcodec.so.*" >/dev/null; then
     echo "setup_python: installing FFmpeg's libraries (Debian package ffmpeg)"
     SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
     $SUDO apt-get update -qq

@@ -5,7 +5,8 @@
 # one priority above the daemon and woken at the daemon's period, so it sees the core as the
 # daemon would and takes a few microseconds of it 25 times a second. The simulator stands in
 # for the robot's own computer: it runs SCHED_FIFO on the other core, so stress-ng loads that
-# core without starving the camera clock. Writes OUT/soak.md (the table) and the raw reports.
+# core without starving the camera clock. Writes OUT/soak.md (the table), OUT/soak_latency.png
+# (the histogram, scripts/soak_report.py) and the raw reports.
 #
 #   bash scripts/soak.sh [MINUTES=60] [OUT=out/soak] [CONDITIONS="quiet loaded"]
 #
@@ -61,44 +62,6 @@ for cond in $CONDITIONS; do
     stop_load
 done
 
-python3 - "$OUT" "$MINUTES" $CONDITIONS <<'EOF'
-import json, sys
-out, minutes, conditions = sys.argv[1], float(sys.argv[2]), sys.argv[3:]
-
-def cyclic(path):
-    """max and p99.9 (us) from cyclictest's histogram output (-h)."""
-    counts, mx = [], None
-    for line in open(path):
-        if line.startswith("#"):
-            if "Max Latencies" in line:
-                mx = int(line.split(":")[1].split()[0])
-            continue
-        parts = line.split()
-        if len(parts) >= 2 and parts[0].isdigit():
-            counts.append((int(parts[0]), int(parts[1])))
-    total = sum(c for _, c in counts)
-    acc, p999 = 0, None
-    for us, c in counts:
-        acc += c
-        if p999 is None and acc >= 0.999 * total:
-            p999 = us
-    return mx, p999, total
-
-rows = ["| condition | ticks | misses | misses / h | latency p50 / p99 / p99.9 / max (ms) "
-        "| release jitter p99.9 / max (ms) | wake p99.9 / max (ms) | tick memory "
-        "| cyclictest, daemon's core: p99.9 / max (ms) | cyclictest, camera's core: p99.9 / max (ms) |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-for cond in conditions:
-    d = json.load(open(f"{out}/{cond}.daemon.json"))
-    lat, jit, wake, mem = d["latency_ms"], d["release_jitter_ms"], d["wake_ms"], d["tick_memory"]
-    mx, p999, n = cyclic(f"{out}/{cond}.cyclictest.txt")
-    smx, sp999, sn = cyclic(f"{out}/{cond}.cyclictest-sim.txt")
-    rows.append(
-        f"| {cond} | {d['ticks']} | {d['deadline_misses']} | {d['deadline_misses'] * 60 / minutes:.1f} "
-        f"| {lat['p50']:.2f} / {lat['p99']:.2f} / {lat['p999']:.2f} / {lat['max']:.2f} "
-        f"| {jit['p999']:.2f} / {jit['max']:.2f} | {wake['p999']:.2f} / {wake['max']:.2f} "
-        f"| {mem['system_allocations']} alloc, {mem['page_faults_minor']} / {mem['page_faults_major']} faults "
-        f"| {p999 / 1000:.2f} / {mx / 1000:.2f} ({n} samples) | {sp999 / 1000:.2f} / {smx / 1000:.2f} ({sn} samples) |")
-open(f"{out}/soak.md", "w").write(f"{minutes:g} min per condition\n\n" + "\n".join(rows) + "\n")
-print("\n".join(rows))
-EOF
+# The table (OUT/soak.md) and the latency histogram (OUT/soak_latency.png).
+[ -x .venv/bin/python ] || bash scripts/setup_python.sh
+.venv/bin/python scripts/soak_report.py "$OUT" "$MINUTES" $CONDITIONS

@@ -13,6 +13,6 @@ cargo test --workspace --exclude geeco_gym --locked
 # The benchmark is a bench target, which cargo test does not build: keep it compiling.
 cargo build --workspace --exclude geeco_gym --locked --benches
 .venv/bin/python -m pytest models/tests
-# The environment's extension module, built against the release hil_sim (reused from target/).
+# The environment's extension module, in release (sharing target/ with the main job's build).
 (cd hil_sim/gym && VIRTUAL_ENV="$ROOT/.venv" "$ROOT/.venv/bin/maturin" develop --release --locked -q)
 .venv/bin/python -m pytest hil_sim/gym/tests

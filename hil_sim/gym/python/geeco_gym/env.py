@@ -67,7 +67,9 @@ class GeecoEnv(gymnasium.Env):
     hil_sim's place / push metric (``metrics.rs``): the task object is within 5 cm
     (horizontally) of the task goal; eval judges it on the last state of a 200-step episode.
     ``terminated`` is set on the first successful state (unless ``terminate_on_success=False``);
-    ``truncated`` after ``max_steps`` commands (200, eval's default episode length).
+    ``truncated`` after ``max_steps`` commands (200, eval's default episode length; through
+    ``gymnasium.make`` the registered ``max_episode_steps`` of 200 applies too, so pass both
+    for longer episodes).
     Note the place metric is horizontal only: a pick-and-place episode can succeed while the
     object is still carried over its goal. With ``terminate_on_success=False`` an episode runs
     the full ``max_steps``, and the final ``info`` is exactly eval's result for the episode.
