@@ -18,6 +18,13 @@ if [ ! -x "$CHROOT/usr/bin/apt-get" ]; then
     debootstrap --variant=minbase "$SUITE" "$CHROOT" http://deb.debian.org/debian
 fi
 cp /etc/resolv.conf "$CHROOT/etc/resolv.conf"
+# A host that reaches the registries through a TLS-inspecting proxy trusts the proxy's CA; the
+# chroot must too (Debian's ca-certificates takes it in when it is installed or updated).
+if compgen -G "/usr/local/share/ca-certificates/*.crt" >/dev/null; then
+    mkdir -p "$CHROOT/usr/local/share/ca-certificates"
+    cp /usr/local/share/ca-certificates/*.crt "$CHROOT/usr/local/share/ca-certificates/"
+    [ -x "$CHROOT/usr/sbin/update-ca-certificates" ] && chroot "$CHROOT" update-ca-certificates >/dev/null
+fi
 mounts=()
 bind() {  # bind SRC DST [ro]
     mkdir -p "$CHROOT$2"
