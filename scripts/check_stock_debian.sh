@@ -3,7 +3,7 @@
 # own (PEP 668: pip refuses to install outside a virtual environment; minbase has no pip,
 # venv, compiler or EGL). Not part of CI; needs root and debootstrap.
 #
-#   bash scripts/check_stock_debian.sh [CHROOT=/work/debian12] [SUITE=bookworm] [demo|test|both]
+#   [KEEP_CLONE=1] bash scripts/check_stock_debian.sh [CHROOT=/work/debian12] [SUITE=bookworm] [demo|test|both]
 #
 # The chroot gets a fresh clone of this repository's HEAD at /work/geeco. The Rust toolchain
 # is the host's (rustup cannot fetch one here), mounted read-only; everything else (Debian
@@ -33,13 +33,19 @@ bind() {  # bind SRC DST [ro]
 }
 cleanup() { for ((i=${#mounts[@]}-1; i>=0; i--)); do umount -l "${mounts[$i]}" || true; done; }
 trap cleanup EXIT
+# The chroot's root must be a mount point of its own, as a machine's is: `unshare -m` (the
+# small-/dev/shm test) makes the root's propagation private and fails on a plain folder.
+mountpoint -q "$CHROOT" || { mount --bind "$CHROOT" "$CHROOT"; mounts+=("$CHROOT"); }
 bind /proc /proc; bind /sys /sys; bind /dev /dev; bind /dev/shm /dev/shm
 bind "$HOME/.rustup" /root/.rustup ro
 bind "$HOME/.cargo/bin" /root/.cargo/bin ro
 
-rm -rf "$CHROOT/work/geeco"
-mkdir -p "$CHROOT/work"
-git clone -q "$ROOT" "$CHROOT/work/geeco"
+# KEEP_CLONE=1 reruns in the clone (and build) of the previous run.
+if [ "${KEEP_CLONE:-0}" != 1 ] || [ ! -d "$CHROOT/work/geeco" ]; then
+    rm -rf "$CHROOT/work/geeco"
+    mkdir -p "$CHROOT/work"
+    git clone -q "$ROOT" "$CHROOT/work/geeco"
+fi
 run() {
     chroot "$CHROOT" /usr/bin/env -i HOME=/root PATH=/root/.cargo/bin:/usr/sbin:/usr/bin:/sbin:/bin \
         TERM=dumb bash -c "cd /work/geeco && $1"
