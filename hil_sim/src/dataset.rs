@@ -421,7 +421,7 @@ fn optional<'a>(
     dtype: Dtype,
     shape: &[usize],
 ) -> Result<Option<&'a [u8]>, DatasetError> {
-    if st.names().iter().any(|n| *n == name) {
+    if st.names().contains(&name) {
         tensor(st, path, name, dtype, shape).map(Some)
     } else {
         Ok(None)

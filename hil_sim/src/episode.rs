@@ -28,7 +28,7 @@ pub fn run_expert<E>(
     sim.reset(spec);
     let mut expert = Expert::new(sim.kit());
     let mut metrics = MetricTracker::default();
-    let mut rng = SplitMix64::new(derive_seed(spec.seed, &[0x4e01_5e]));
+    let mut rng = SplitMix64::new(derive_seed(spec.seed, &[0x004e_015e]));
     for step in 0..steps {
         let truth = sim.truth();
         metrics.update(&truth);

@@ -274,7 +274,10 @@ mod tests {
     #[test]
     fn a_noisy_recording_keeps_the_executed_command_beside_the_label() {
         let scenario = Scenario::Goal2Cube2Pick;
-        let noise = ActionNoise::new(0.5, 0.5).unwrap().with_contact(0.2).unwrap();
+        let noise = ActionNoise::new(0.5, 0.5)
+            .unwrap()
+            .with_contact(0.2)
+            .unwrap();
         let spec = EpisodeSpec::with_task(scenario, 11, TaskSpec { object: 1, goal: 0 });
         let steps = 60;
         let mut sim = Sim::new(scenario).unwrap();
@@ -283,7 +286,9 @@ mod tests {
             record_episode(&mut sim, &mut cam, &spec, steps, ActionNoise::NONE).unwrap();
         assert!(clean.executed.is_none());
         let (noisy, _) = record_episode(&mut sim, &mut cam, &spec, steps, noise).unwrap();
-        let executed = noisy.executed.expect("a noisy recording stores what it executed");
+        let executed = noisy
+            .executed
+            .expect("a noisy recording stores what it executed");
         assert_eq!(executed.len(), steps as usize);
         let moved = executed.iter().zip(&noisy.cmd).filter(|(e, c)| e != c);
         assert!(moved.count() > 0, "the noise perturbs some steps");

@@ -464,15 +464,15 @@ fn collect_stores_on_policy_states_with_the_relabelling_experts_labels() {
             entry.task,
         ));
         let mut expert = Expert::new(sim.kit());
-        for t in 0..ep.steps {
+        for (t, ran) in executed.iter().enumerate().take(ep.steps) {
             let truth = sim.truth();
             assert_eq!(ep.ee[t], truth.ee.map(|x| x as f32), "state at step {t}");
             let label = expert.relabel(&truth).to_row();
             assert_eq!(ep.cmd[t], label, "label at step {t}");
             assert_eq!(ep.grip_class[t], label[3] as i64 + 1);
-            from_policy += usize::from(executed[t] != label);
+            from_policy += usize::from(*ran != label);
             steps += 1;
-            sim.step(&Action::from_row(executed[t]));
+            sim.step(&Action::from_row(*ran));
         }
     }
     // beta = 0.5: the policy's commands drove a good share of the steps.
