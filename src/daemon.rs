@@ -15,11 +15,11 @@ use serde::Serialize;
 use crate::clock::mono_ns;
 use crate::config::{Config, OverrunPolicy};
 use crate::controller::{encode, stop_output, Controller, FrameInfo, TaskStart, STOP_FLAGS};
-use crate::deadline::{DeadlineStats, Summary, TickTiming};
+use crate::deadline::{DeadlineStats, MissLog, MissRecord, MissesReport, Summary, TickTiming};
 use crate::ipc::{Bus, ControllerPorts, IpcError, ServiceNames};
 use crate::msg::{cmd_flags, controller_state, episode_state, Rejection};
 use crate::policy::{ModelError, ModelMeta, Policy, PolicyOutput};
-use crate::rt::{self, Granted};
+use crate::rt::{self, CpuTime, CpuTimeReader, Granted, ThreadUsage};
 use crate::telemetry::{spawn_logger, Event, Telemetry};
 use crate::tick_memory::{self, PoolError, TickMemory};
 
@@ -85,6 +85,8 @@ pub struct LatencyReport {
     pub latency_histogram: Vec<(f64, u64)>,
     /// System-allocator calls and page faults on the tick thread after warm-up, and the pool.
     pub tick_memory: TickMemory,
+    /// Each missed tick with its wall and CPU time (`deadline::MissRecord`).
+    pub misses: MissesReport,
 }
 
 /// Fixed-size rejection counters for the tick; turned into a map only for the report.
@@ -109,6 +111,12 @@ impl RejectionCounts {
     }
 }
 
+/// The thread's and its CPU's figures when a tick began.
+struct TickStart {
+    thread: ThreadUsage,
+    cpu: Option<CpuTime>,
+}
+
 pub struct Daemon {
     cfg: Config,
     bus: Bus,
@@ -129,6 +137,10 @@ pub struct Daemon {
     warned_silence: bool,
     /// Page faults (minor, major) during ticks.
     tick_faults: (u64, u64),
+    /// The run's missed ticks, itemised.
+    misses: MissLog,
+    /// Steal and interrupt time of the control thread's CPU, when it is pinned to one.
+    cpu_time: Option<CpuTimeReader>,
     /// `tick_memory::system_allocations()` when the loop started.
     system_allocations_at_start: u64,
 }
@@ -184,6 +196,10 @@ impl Daemon {
             last_heartbeat_ns: 0,
             warned_silence: false,
             tick_faults: (0, 0),
+            misses: MissLog::default(),
+            cpu_time: usize::try_from(granted.cpu)
+                .ok()
+                .and_then(CpuTimeReader::open),
             system_allocations_at_start: 0,
             cfg,
         })
@@ -259,11 +275,11 @@ impl Daemon {
         }
         match newest {
             Some(frame) => {
-                let before = tick_memory::thread_faults();
-                self.tick(frame);
-                let after = tick_memory::thread_faults();
-                self.tick_faults.0 += after.0 - before.0;
-                self.tick_faults.1 += after.1 - before.1;
+                let start = self.tick_start();
+                self.tick(frame, &start);
+                let after = rt::thread_usage();
+                self.tick_faults.0 += after.faults_minor - start.thread.faults_minor;
+                self.tick_faults.1 += after.faults_major - start.thread.faults_major;
             }
             None => self.watch_silence(),
         }
@@ -274,8 +290,16 @@ impl Daemon {
         }
     }
 
+    /// The thread's and its CPU's figures as a tick begins, to explain a miss at its end.
+    fn tick_start(&self) -> TickStart {
+        TickStart {
+            thread: rt::thread_usage(),
+            cpu: self.cpu_time.as_ref().and_then(CpuTimeReader::read),
+        }
+    }
+
     /// Acts on one accepted frame: stale check, inference, overrun policy, publish.
-    fn tick(&mut self, frame: FrameInfo) {
+    fn tick(&mut self, frame: FrameInfo, start: &TickStart) {
         self.last_frame = Some(frame);
         self.warned_silence = false;
         let age = frame.receive_ns.saturating_sub(frame.capture_ns);
@@ -303,6 +327,8 @@ impl Daemon {
         timing.inferred_ns = mono_ns();
         let deadline = frame.capture_ns + self.cfg.deadline_ns();
         let compute = timing.inferred_ns - frame.receive_ns;
+        // The overrun policy applied, if inference itself finished past the deadline.
+        let mut overrun = None;
 
         let (out, flags) = match result {
             Err(error) => {
@@ -316,16 +342,12 @@ impl Daemon {
             }
             Ok(out) if timing.inferred_ns <= deadline => (out, 0),
             Ok(_) => {
-                self.telemetry.push(Event::DeadlineMiss {
-                    seq: frame.seq,
-                    latency_ns: timing.inferred_ns - frame.capture_ns,
-                    policy: self.cfg.control.overrun,
-                });
+                overrun = Some(self.cfg.control.overrun);
                 match self.cfg.control.overrun {
                     OverrunPolicy::Skip => {
                         self.counters.skipped_commands += 1;
                         timing.published_ns = mono_ns();
-                        self.finish_tick(&timing);
+                        self.finish_tick(&timing, start, overrun);
                         return;
                     }
                     OverrunPolicy::Hold => {
@@ -346,12 +368,41 @@ impl Daemon {
         };
         self.publish(&frame, &out, flags, compute);
         timing.published_ns = mono_ns();
-        self.finish_tick(&timing);
+        self.finish_tick(&timing, start, overrun);
     }
 
-    fn finish_tick(&mut self, timing: &TickTiming) {
-        self.stats
+    /// Records the tick's timing; a miss is itemised with where its time went.
+    fn finish_tick(
+        &mut self,
+        timing: &TickTiming,
+        start: &TickStart,
+        overrun: Option<OverrunPolicy>,
+    ) {
+        let missed = self
+            .stats
             .record(timing, self.cfg.period_ns(), self.cfg.deadline_ns());
+        if missed {
+            let now = rt::thread_usage();
+            let cpu = self.cpu_time.as_ref().and_then(CpuTimeReader::read);
+            let during = |f: fn(&CpuTime) -> u64| match (start.cpu, cpu) {
+                (Some(a), Some(b)) => Some(f(&b).saturating_sub(f(&a))),
+                _ => None,
+            };
+            let (start, now) = (&start.thread, now);
+            let miss = MissRecord {
+                seq: self.last_frame.map_or(0, |f| f.seq),
+                latency_ns: timing.published_ns.saturating_sub(timing.capture_ns),
+                wake_ns: timing.receive_ns.saturating_sub(timing.capture_ns),
+                compute_ns: timing.published_ns.saturating_sub(timing.receive_ns),
+                compute_cpu_ns: now.cpu_ns.saturating_sub(start.cpu_ns),
+                voluntary_switches: now.voluntary_switches - start.voluntary_switches,
+                involuntary_switches: now.involuntary_switches - start.involuntary_switches,
+                steal_ns: during(|c| c.steal_ns),
+                irq_ns: during(|c| c.irq_ns),
+            };
+            self.misses.push(miss);
+            self.telemetry.push(Event::DeadlineMiss { miss, overrun });
+        }
         if self.stats.ticks.is_multiple_of(250) {
             self.telemetry.push(Event::Progress {
                 ticks: self.stats.ticks,
@@ -465,6 +516,7 @@ impl Daemon {
             wake_ms: s.wake.summary(),
             latency_histogram: s.obs_to_cmd.buckets_ms(),
             tick_memory: self.tick_memory(),
+            misses: self.misses.report(),
         }
     }
 }

@@ -204,9 +204,159 @@ impl DeadlineStats {
     }
 }
 
+/// Where a missed tick's time went: what the daemon's report lists for each miss, so that a
+/// miss is explained by the run's own figures. A tick whose wall time far exceeds its CPU time
+/// was not running: preempted (involuntary switches), blocked (voluntary switches), or its CPU
+/// was busy with interrupts or stalled by the hypervisor (steal time; both are read from
+/// /proc/stat for the CPU the thread is pinned to).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct MissRecord {
+    pub seq: u64,
+    /// Capture to command publish.
+    pub latency_ns: u64,
+    /// Capture to the tick's start (the camera's side and the controller's wake-up).
+    pub wake_ns: u64,
+    /// The tick's start to command publish, wall time.
+    pub compute_ns: u64,
+    /// CPU time the control thread got in that interval.
+    pub compute_cpu_ns: u64,
+    pub voluntary_switches: u64,
+    pub involuntary_switches: u64,
+    /// Time stolen from the thread's CPU by the hypervisor during the tick (10 ms steps);
+    /// `None` when the thread is not pinned.
+    pub steal_ns: Option<u64>,
+    /// Interrupt time on that CPU during the tick (10 ms steps).
+    pub irq_ns: Option<u64>,
+}
+
+/// One missed tick in the report, ms.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct MissReport {
+    pub seq: u64,
+    pub latency_ms: f64,
+    pub wake_ms: f64,
+    pub compute_ms: f64,
+    pub compute_cpu_ms: f64,
+    /// `compute_ms - compute_cpu_ms`: time in the tick the thread was not on a CPU.
+    pub off_cpu_ms: f64,
+    pub voluntary_switches: u64,
+    pub involuntary_switches: u64,
+    pub steal_ms: Option<f64>,
+    pub irq_ms: Option<f64>,
+}
+
+impl From<&MissRecord> for MissReport {
+    fn from(m: &MissRecord) -> Self {
+        let ms = |ns: u64| ns as f64 / 1e6;
+        Self {
+            seq: m.seq,
+            latency_ms: ms(m.latency_ns),
+            wake_ms: ms(m.wake_ns),
+            compute_ms: ms(m.compute_ns),
+            compute_cpu_ms: ms(m.compute_cpu_ns),
+            off_cpu_ms: ms(m.compute_ns.saturating_sub(m.compute_cpu_ns)),
+            voluntary_switches: m.voluntary_switches,
+            involuntary_switches: m.involuntary_switches,
+            steal_ms: m.steal_ns.map(ms),
+            irq_ms: m.irq_ns.map(ms),
+        }
+    }
+}
+
+/// The first [`MissLog::CAPACITY`] misses of a run, kept without allocating; later ones are
+/// only counted (a run with that many misses has a problem the first ones already show).
+#[derive(Debug)]
+pub struct MissLog {
+    recorded: [MissRecord; MissLog::CAPACITY],
+    len: usize,
+    unrecorded: u64,
+}
+
+impl Default for MissLog {
+    fn default() -> Self {
+        Self {
+            recorded: [MissRecord::default(); MissLog::CAPACITY],
+            len: 0,
+            unrecorded: 0,
+        }
+    }
+}
+
+/// The report's `misses` block.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct MissesReport {
+    pub recorded: Vec<MissReport>,
+    /// Misses after the first `MissLog::CAPACITY`, counted but not itemised.
+    pub unrecorded: u64,
+}
+
+impl MissLog {
+    pub const CAPACITY: usize = 64;
+
+    pub fn push(&mut self, m: MissRecord) {
+        match self.recorded.get_mut(self.len) {
+            Some(slot) => {
+                *slot = m;
+                self.len += 1;
+            }
+            None => self.unrecorded += 1,
+        }
+    }
+
+    /// For the report (allocates: shutdown only).
+    pub fn report(&self) -> MissesReport {
+        MissesReport {
+            recorded: self.recorded[..self.len]
+                .iter()
+                .map(MissReport::from)
+                .collect(),
+            unrecorded: self.unrecorded,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_miss_shows_the_time_its_thread_was_off_the_cpu() {
+        let m = MissRecord {
+            seq: 40,
+            latency_ns: 37_000_000,
+            wake_ns: 1_000_000,
+            compute_ns: 36_000_000,
+            compute_cpu_ns: 8_000_000,
+            voluntary_switches: 0,
+            involuntary_switches: 0,
+            steal_ns: Some(30_000_000),
+            irq_ns: None,
+        };
+        let r = MissReport::from(&m);
+        assert_eq!((r.seq, r.compute_ms, r.compute_cpu_ms), (40, 36.0, 8.0));
+        assert_eq!(r.off_cpu_ms, 28.0);
+        assert_eq!((r.steal_ms, r.irq_ms), (Some(30.0), None));
+        // CPU time over wall time (coarse clocks) is not negative off-CPU time.
+        let r = MissReport::from(&MissRecord {
+            compute_cpu_ns: 40_000_000,
+            ..m
+        });
+        assert_eq!(r.off_cpu_ms, 0.0);
+    }
+
+    #[test]
+    fn the_miss_log_keeps_the_first_misses_and_counts_the_rest() {
+        let mut log = MissLog::default();
+        for seq in 0..(MissLog::CAPACITY as u64 + 5) {
+            log.push(MissRecord {
+                seq,
+                ..Default::default()
+            });
+        }
+        let r = log.report();
+        assert_eq!(r.recorded.len(), MissLog::CAPACITY);
+        assert_eq!((r.recorded[0].seq, r.unrecorded), (0, 5));
+    }
 
     #[test]
     fn quantiles_of_a_uniform_distribution() {

@@ -128,6 +128,109 @@ pub fn apply(cfg: &RtConfig) -> Granted {
     g
 }
 
+/// The calling thread's resource use so far (`getrusage(RUSAGE_THREAD)`): page faults, CPU time
+/// and context switches. Sampled around each tick: the faults prove the tick touches only
+/// resident memory, and a missed tick's CPU time against its wall time says whether the
+/// thread was running late or was not running (see `deadline::MissRecord`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ThreadUsage {
+    pub faults_minor: u64,
+    pub faults_major: u64,
+    /// CPU time, ns (`CLOCK_THREAD_CPUTIME_ID`: exact, where getrusage's times lag by up to a
+    /// scheduler tick). With `CONFIG_PARAVIRT_TIME_ACCOUNTING` (as on this project's VMs) time
+    /// the hypervisor stole from the vCPU is not counted.
+    pub cpu_ns: u64,
+    /// The thread gave up the CPU (blocked: a lock, I/O, a sleep).
+    pub voluntary_switches: u64,
+    /// The thread was preempted by another task.
+    pub involuntary_switches: u64,
+}
+
+/// Samples [`ThreadUsage`] for the calling thread: two system calls, no allocation.
+pub fn thread_usage() -> ThreadUsage {
+    // SAFETY: getrusage and clock_gettime write into the zeroed structs we pass.
+    let mut u: libc::rusage = unsafe { core::mem::zeroed() };
+    unsafe { libc::getrusage(libc::RUSAGE_THREAD, &mut u) };
+    let mut t: libc::timespec = unsafe { core::mem::zeroed() };
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
+    ThreadUsage {
+        faults_minor: u.ru_minflt as u64,
+        faults_major: u.ru_majflt as u64,
+        cpu_ns: t.tv_sec as u64 * 1_000_000_000 + t.tv_nsec as u64,
+        voluntary_switches: u.ru_nvcsw as u64,
+        involuntary_switches: u.ru_nivcsw as u64,
+    }
+}
+
+/// Time one CPU spent outside its tasks so far, from `/proc/stat`: stolen by the hypervisor
+/// (the virtual CPU was not running) and serving interrupts. Both are excluded from a thread's
+/// CPU time, so they are what explains a tick that was off the CPU with no context switch.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CpuTime {
+    pub steal_ns: u64,
+    /// Hard and soft interrupts.
+    pub irq_ns: u64,
+}
+
+/// Reads [`CpuTime`] of one CPU. Opened at setup; each read is one `pread` into a stack
+/// buffer, parsed in place (about 1 KB of text on 2 CPUs, a few microseconds): no allocation.
+/// The kernel counts in USER_HZ ticks (10 ms here), so figures are that coarse.
+pub struct CpuTimeReader {
+    file: std::fs::File,
+    cpu: usize,
+    ns_per_tick: u64,
+}
+
+impl CpuTimeReader {
+    /// For the CPU the control thread is pinned to; `None` where /proc/stat cannot be read.
+    pub fn open(cpu: usize) -> Option<Self> {
+        // SAFETY: sysconf has no preconditions.
+        let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+        let file = std::fs::File::open("/proc/stat").ok()?;
+        let reader = Self {
+            file,
+            cpu,
+            ns_per_tick: 1_000_000_000 / hz.max(1) as u64,
+        };
+        reader.read().map(|_| reader)
+    }
+
+    pub fn read(&self) -> Option<CpuTime> {
+        use std::os::unix::fs::FileExt;
+        let mut buf = [0u8; 8192];
+        let n = self.file.read_at(&mut buf, 0).ok()?;
+        let (irq, softirq, steal) = cpu_line_fields(&buf[..n], self.cpu)?;
+        Some(CpuTime {
+            steal_ns: steal * self.ns_per_tick,
+            irq_ns: (irq + softirq) * self.ns_per_tick,
+        })
+    }
+}
+
+/// The irq, softirq and steal fields (USER_HZ ticks) of `cpuN`'s line in /proc/stat's text.
+fn cpu_line_fields(text: &[u8], cpu: usize) -> Option<(u64, u64, u64)> {
+    let mut want = [0u8; 24];
+    let len = {
+        let mut w = std::io::Cursor::new(&mut want[..]);
+        std::io::Write::write_fmt(&mut w, format_args!("cpu{cpu} ")).ok()?;
+        w.position() as usize
+    };
+    let prefix = &want[..len];
+    let line = text
+        .split(|&b| b == b'\n')
+        .find(|l| l.starts_with(prefix))?;
+    // user nice system idle iowait irq softirq steal ...
+    let mut fields = line[prefix.len()..]
+        .split(|&b| b == b' ')
+        .filter(|f| !f.is_empty())
+        .map(|f| std::str::from_utf8(f).ok()?.parse::<u64>().ok());
+    let mut nth = |n: usize| fields.nth(n).flatten();
+    let irq = nth(5)?;
+    let softirq = nth(0)?;
+    let steal = nth(0)?;
+    Some((irq, softirq, steal))
+}
+
 /// Returns the calling thread to the default scheduler (used by tests and after shutdown).
 pub fn drop_priority() {
     let param = libc::sched_param { sched_priority: 0 };
@@ -138,6 +241,43 @@ pub fn drop_priority() {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn thread_usage_counts_this_threads_cpu_time_and_faults() {
+        let before = thread_usage();
+        // Fresh pages (faults) and a busy loop (CPU time), on this thread only.
+        let mut v = vec![0u8; 8 << 20];
+        for i in (0..v.len()).step_by(4096) {
+            v[i] = 1;
+        }
+        let t = std::time::Instant::now();
+        let mut x = 0u64;
+        while t.elapsed() < std::time::Duration::from_millis(30) {
+            x = std::hint::black_box(x.wrapping_add(1));
+        }
+        let after = thread_usage();
+        assert!(
+            after.faults_minor + after.faults_major > before.faults_minor + before.faults_major
+        );
+        assert!(after.cpu_ns > before.cpu_ns, "{before:?} -> {after:?}");
+        std::hint::black_box(&v);
+    }
+
+    #[test]
+    fn a_cpus_steal_and_interrupt_time_are_read_from_its_proc_stat_line() {
+        let text = b"cpu  2247935 150879 152238 1436864 6524 0 1306 13468 0 0\n\
+                     cpu0 1152176 136054 76702 672235 1602 0 159 7225 0 0\n\
+                     cpu1 1095759 14825 75536 764629 4921 3 1146 6243 0 0\n\
+                     intr 1 2 3\n";
+        assert_eq!(cpu_line_fields(text, 0), Some((0, 159, 7225)));
+        assert_eq!(cpu_line_fields(text, 1), Some((3, 1146, 6243)));
+        assert_eq!(cpu_line_fields(text, 2), None, "no such CPU");
+        assert_eq!(cpu_line_fields(b"cpu1 1 2 3\n", 1), None, "too few fields");
+        // The running kernel's own file parses, for a CPU that exists.
+        let reader = CpuTimeReader::open(0).expect("/proc/stat");
+        let a = reader.read().unwrap();
+        assert!(reader.read().unwrap().steal_ns >= a.steal_ns);
+    }
 
     #[test]
     fn nothing_requested_nothing_granted() {

@@ -36,10 +36,11 @@ pub enum Event {
         seq: u64,
         age_ns: u64,
     },
+    /// A tick whose command went out after its deadline, with where the time went.
     DeadlineMiss {
-        seq: u64,
-        latency_ns: u64,
-        policy: OverrunPolicy,
+        miss: crate::deadline::MissRecord,
+        /// The overrun policy applied, if inference itself finished late.
+        overrun: Option<OverrunPolicy>,
     },
     InferFailed {
         seq: u64,
@@ -206,16 +207,30 @@ fn log_events(rx: Receiver<Event>) {
                     )
                 })
             }
-            Event::DeadlineMiss {
-                seq,
-                latency_ns,
-                policy,
-            } => limited(&mut lim.deadline, start, Warn, "deadline miss", || {
-                format!(
-                        "deadline miss on frame {seq}: command ready {:.2} ms after capture, overrun policy {policy:?}",
-                        latency_ns as f64 / 1e6
+            Event::DeadlineMiss { miss, overrun } => {
+                limited(&mut lim.deadline, start, Warn, "deadline miss", || {
+                    let m = crate::deadline::MissReport::from(&miss);
+                    let policy = match overrun {
+                        Some(p) => format!("overrun policy {p:?}"),
+                        None => "inference was on time".into(),
+                    };
+                    format!(
+                        "deadline miss on frame {}: command {:.2} ms after capture (wake {:.2} ms; tick \
+                         {:.2} ms, of it {:.2} ms on the CPU and {:.2} ms off it, {} / {} voluntary / \
+                         involuntary switches; CPU stolen {}, in interrupts {}); {policy}",
+                        m.seq,
+                        m.latency_ms,
+                        m.wake_ms,
+                        m.compute_ms,
+                        m.compute_cpu_ms,
+                        m.off_cpu_ms,
+                        m.voluntary_switches,
+                        m.involuntary_switches,
+                        opt_ms(m.steal_ms),
+                        opt_ms(m.irq_ms)
                     )
-            }),
+                })
+            }
             Event::InferFailed { seq, error } => {
                 limited(&mut lim.infer, start, Error, "inference failed", || {
                     format!("inference failed on frame {seq}: {error}")
@@ -244,6 +259,11 @@ fn log_events(rx: Receiver<Event>) {
             ),
         }
     }
+}
+
+/// "12 ms", or "unknown" where the figure was not available.
+fn opt_ms(v: Option<f64>) -> String {
+    v.map_or_else(|| "unknown".into(), |v| format!("{v:.0} ms"))
 }
 
 #[cfg(test)]

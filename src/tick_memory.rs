@@ -13,7 +13,7 @@
 //! Setup sizes the pool against a warm-up run and refuses to start when it is too small.
 //!
 //! Page faults on the tick are counted with `getrusage(RUSAGE_THREAD)` around each tick
-//! ([`thread_faults`]).
+//! (`rt::thread_usage`).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::{Cell, UnsafeCell};
@@ -209,14 +209,6 @@ pub fn touch_stack(bytes: usize) {
     }
     // Used after the call, so the recursion is not turned into a loop over one frame.
     std::hint::black_box(&buf);
-}
-
-/// Minor and major page faults of the calling thread so far.
-pub fn thread_faults() -> (u64, u64) {
-    // SAFETY: getrusage writes into the zeroed struct we pass.
-    let mut u: libc::rusage = unsafe { core::mem::zeroed() };
-    unsafe { libc::getrusage(libc::RUSAGE_THREAD, &mut u) };
-    (u.ru_minflt as u64, u.ru_majflt as u64)
 }
 
 /// What the report and the heartbeat log say about the tick's memory.

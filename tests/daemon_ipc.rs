@@ -36,6 +36,17 @@ impl Daemon {
     fn log_text(&self) -> String {
         std::fs::read_to_string(&self.log).unwrap_or_default()
     }
+
+    /// SIGTERM, then the JSON report the daemon writes into `dir` on its way out.
+    fn terminate_and_read_report(&self, dir: &Path) -> serde_json::Value {
+        // SAFETY: plain syscall on our own child's pid.
+        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+        let report_path = dir.join("report.json");
+        wait_for(Duration::from_secs(20), || {
+            serde_json::from_str(&std::fs::read_to_string(&report_path).ok()?).ok()
+        })
+        .unwrap_or_else(|| panic!("no report; log:\n{}", self.log_text()))
+    }
 }
 
 fn workdir(name: &str) -> PathBuf {
@@ -227,16 +238,10 @@ fn daemon_answers_good_frames_and_rejects_bad_ones_across_processes() {
     assert_eq!(MAGIC, u32::from_le_bytes(*b"GECO"));
 
     // SIGTERM: the daemon finishes, sends a hold (zero motion) and writes its report.
-    // SAFETY: plain syscall on our own child's pid.
-    unsafe { libc::kill(daemon.child.id() as i32, libc::SIGTERM) };
+    let report = daemon.terminate_and_read_report(&dir);
     let hold = next_command(&ports, Duration::from_secs(20)).expect("no hold command on shutdown");
     assert_eq!(hold.dee, [0.0; 3]);
     assert_ne!(hold.flags & cmd_flags::HOLD, 0);
-    let report_path = dir.join("report.json");
-    let report: serde_json::Value = wait_for(Duration::from_secs(20), || {
-        serde_json::from_str(&std::fs::read_to_string(&report_path).ok()?).ok()
-    })
-    .unwrap_or_else(|| panic!("no report; log:\n{}", daemon.log_text()));
     assert_eq!(report["ticks"], 13, "{report:#}");
     let rejected = &report["counters"]["rejected_frames"];
     for (name, _) in bad {
@@ -252,9 +257,17 @@ fn daemon_answers_good_frames_and_rejects_bad_ones_across_processes() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// What came back from a daemon whose every tick missed: commands, heartbeat states, report.
+struct OverrunRun {
+    cmds: Vec<Command>,
+    states: Vec<u32>,
+    report: serde_json::Value,
+    log: String,
+}
+
 /// Starts a daemon whose deadline every tick misses (1 us), sends a task and `frames` frames,
-/// and returns the commands that came back (waiting up to `wait` for each).
-fn overrun_run(name: &str, policy: &str, frames: u32, wait: Duration) -> (Vec<Command>, Vec<u32>) {
+/// and returns what came back (waiting up to `wait` for each command).
+fn overrun_run(name: &str, policy: &str, frames: u32, wait: Duration) -> OverrunRun {
     let prefix = format!("geeco-test-{}-{name}", std::process::id());
     let dir = workdir(name);
     let bus = Bus::new(&format!("robot-{name}-{}", std::process::id())).unwrap();
@@ -280,16 +293,23 @@ fn overrun_run(name: &str, policy: &str, frames: u32, wait: Duration) -> (Vec<Co
     while let Some(s) = ports.controller_status.receive() {
         states.push(s.state);
     }
+    let report = daemon.terminate_and_read_report(&dir);
+    let log = daemon.log_text();
     drop(daemon);
     let _ = std::fs::remove_dir_all(&dir);
-    (cmds, states)
+    OverrunRun {
+        cmds,
+        states,
+        report,
+        log,
+    }
 }
 
 #[test]
 fn overrun_hold_repeats_the_last_sent_command_flagged() {
-    let (cmds, _) = overrun_run("hold", "hold", 4, Duration::from_secs(20));
-    assert_eq!(cmds.len(), 4, "hold must answer every frame");
-    for c in &cmds {
+    let run = overrun_run("hold", "hold", 4, Duration::from_secs(20));
+    assert_eq!(run.cmds.len(), 4, "hold must answer every frame");
+    for c in &run.cmds {
         assert_eq!(
             c.flags & (cmd_flags::HOLD | cmd_flags::LATE),
             cmd_flags::HOLD | cmd_flags::LATE,
@@ -298,17 +318,47 @@ fn overrun_hold_repeats_the_last_sent_command_flagged() {
         // Nothing was ever sent on time, so what is held is the stop command.
         assert_eq!(c.dee, [0.0; 3]);
     }
+    // Each miss is itemised: the frame, its latency, and the tick's CPU time against its wall
+    // time, so an operator can tell a stalled thread from slow work.
+    let misses = &run.report["misses"];
+    assert_eq!(run.report["deadline_misses"], 4, "{:#}", run.report);
+    assert_eq!(misses["unrecorded"], 0);
+    let recorded = misses["recorded"].as_array().expect("misses.recorded");
+    let seqs: Vec<u64> = recorded
+        .iter()
+        .map(|m| m["seq"].as_u64().unwrap())
+        .collect();
+    assert_eq!(seqs, [1, 2, 3, 4], "{misses:#}");
+    for m in recorded {
+        let f = |k: &str| m[k].as_f64().unwrap_or_else(|| panic!("{k} in {m}"));
+        assert!(f("latency_ms") > 0.001 && f("compute_ms") > 0.0, "{m}");
+        // The tick ran the policy: CPU time was spent, and none beyond the wall time (clock
+        // granularity aside).
+        assert!(f("compute_cpu_ms") > 0.0, "{m}");
+        assert!(f("compute_cpu_ms") <= f("compute_ms") + 1.0, "{m}");
+        assert!((f("off_cpu_ms") - (f("compute_ms") - f("compute_cpu_ms")).max(0.0)).abs() < 1e-9);
+    }
+    assert!(
+        run.log.contains("deadline miss on frame 1:") && run.log.contains("on the CPU"),
+        "{}",
+        run.log
+    );
 }
 
 #[test]
 fn overrun_skip_publishes_nothing() {
-    let (cmds, _) = overrun_run("skip", "skip", 4, Duration::from_millis(500));
-    assert!(cmds.is_empty(), "skip answered late frames: {cmds:?}");
+    let run = overrun_run("skip", "skip", 4, Duration::from_millis(500));
+    assert!(
+        run.cmds.is_empty(),
+        "skip answered late frames: {:?}",
+        run.cmds
+    );
 }
 
 #[test]
 fn overrun_safe_stop_latches_until_the_next_task() {
-    let (cmds, states) = overrun_run("safestop", "safe-stop", 3, Duration::from_secs(20));
+    let OverrunRun { cmds, states, .. } =
+        overrun_run("safestop", "safe-stop", 3, Duration::from_secs(20));
     assert_eq!(cmds.len(), 3);
     assert!(
         cmds.iter()
@@ -487,12 +537,7 @@ fn a_frame_flood_is_refused_frame_by_frame() {
         "{answered} answered; log:\n{}",
         daemon.log_text()
     );
-    unsafe { libc::kill(daemon.child.id() as i32, libc::SIGTERM) };
-    let report_path = dir.join("report.json");
-    let report: serde_json::Value = wait_for(Duration::from_secs(20), || {
-        serde_json::from_str(&std::fs::read_to_string(&report_path).ok()?).ok()
-    })
-    .expect("report");
+    let report = daemon.terminate_and_read_report(&dir);
     let too_soon = report["counters"]["rejected_frames"]["too_soon"]
         .as_u64()
         .unwrap_or(0);
