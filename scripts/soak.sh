@@ -2,8 +2,11 @@
 # Realtime soak, not part of CI: the daemon at 25 Hz against the simulator for MINUTES, on a
 # quiet machine and with stress-ng loading the other core and memory. Beside it, in the same
 # run, cyclictest (Debian's rt-tests) on the daemon's core, for what the machine itself can do:
-# one priority above the daemon and woken at the daemon's period, so it sees the core as the
-# daemon would and takes a few microseconds of it 25 times a second. The simulator stands in
+# one priority above the daemon, twice: woken at the daemon's period (40 ms), whose percentiles
+# compare with the daemon's, and every millisecond (cyclictest's usual interval), which sees
+# every stall of the core longer than 1 ms. Each takes a few microseconds per wake-up. The daemon
+# itemises each missed tick in its report (wall time against the thread's CPU time), which the
+# table's notes list. The simulator stands in
 # for the robot's own computer: it runs SCHED_FIFO on the other core, so stress-ng loads that
 # core without starving the camera clock. Writes OUT/soak.md (the table), OUT/soak_latency.png
 # (the histogram, scripts/soak_report.py) and the raw reports.
@@ -47,18 +50,25 @@ for cond in $CONDITIONS; do
     target/release/geeco run --config "$OUT/$cond.toml" --model "$MODEL" --prefix "$prefix" \
         2> "$OUT/$cond.daemon.log" &
     daemon=$!
-    cyclictest -m -q -p 81 -a "$CPU" -t 1 -i 40000 -D "${MINUTES}m" -h 200000 \
-        > "$OUT/$cond.cyclictest.txt" &
-    cyclic=$!
-    # The camera's core too: the frame's release carries its latency as well.
-    cyclictest -m -q -p "$((SIM_PRIORITY + 1))" -a "$SIM_CPU" -t 1 -i 40000 -D "${MINUTES}m" \
-        -h 200000 > "$OUT/$cond.cyclictest-sim.txt" &
-    cyclic_sim=$!
+    # Each core: one cyclictest at the loop's 40 ms (percentiles that compare with the daemon's)
+    # and one every 1 ms (sees every stall over 1 ms). cyclictest -h runs all threads of one
+    # process at one interval, hence two processes.
+    cyclic=()
+    for spec in "$CPU 81 cyclictest" "$SIM_CPU $((SIM_PRIORITY + 1)) cyclictest-sim"; do
+        read -r cpu prio name <<<"$spec"
+        for interval in 40000 1000; do
+            suffix=$([ "$interval" = 1000 ] && echo -1ms || true)
+            cyclictest -m -q -p "$prio" -a "$cpu" -t 1 -i "$interval" -D "${MINUTES}m" \
+                -h 200000 > "$OUT/$cond.$name$suffix.txt" &
+            cyclic+=($!)
+        done
+    done
+    sleep 2  # the daemon's warm-up and cyclictest's set-up done before the first frame
     chrt -f "$SIM_PRIORITY" taskset -c "$SIM_CPU" target/release/hil_sim serve --scenario goal2cube2-pick --mode realtime --prefix "$prefix" \
         --episodes "$EPISODES" --steps 200 --seed 7 --report "$OUT/$cond.serve.json" \
         > "$OUT/$cond.serve.txt" 2> "$OUT/$cond.serve.log" || true
     kill -TERM "$daemon"; wait "$daemon" || true
-    wait "$cyclic" "$cyclic_sim" || true
+    wait "${cyclic[@]}" || true
     stop_load
 done
 

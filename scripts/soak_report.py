@@ -3,10 +3,13 @@
     .venv/bin/python scripts/soak_report.py OUT MINUTES CONDITION...
 
 For each condition: the daemon's JSON report (OUT/COND.daemon.json) and cyclictest's histogram
-output on the daemon's core and on the camera's (OUT/COND.cyclictest.txt,
-OUT/COND.cyclictest-sim.txt). Writes OUT/soak.md (a Markdown table) and OUT/soak_latency.png
+output on the daemon's core and on the camera's, woken every 40 ms (OUT/COND.cyclictest.txt,
+OUT/COND.cyclictest-sim.txt) and every 1 ms (the same with -1ms before .txt; only their max is
+shown, as the 40 ms percentiles are the ones that compare with the loop's). Writes OUT/soak.md (a Markdown table) and OUT/soak_latency.png
 (capture-to-command latency per condition, with cyclictest's wake-up latency on the daemon's
-core beside it, both on a log count axis).
+core beside it, both on a log count axis). Below the table, each missed tick as the daemon
+itemised it: its wall time against the CPU time the control thread got, so a miss from a stalled
+or preempted thread is told apart from one whose own work ran late.
 """
 
 from __future__ import annotations
@@ -44,7 +47,15 @@ def cyclictest(path: str) -> dict:
     return {"hist": hist, "max_ms": mx / 1000, "p999_ms": p999 / 1000, "n": total}
 
 
-def row(cond: str, d: dict, c: dict, cs: dict, minutes: float) -> str:
+def every_ms_max(path: str) -> str:
+    """The max of the 1 ms cyclictest beside the 40 ms one; '-' for a run that had none."""
+    try:
+        return f"{cyclictest(path)['max_ms']:.2f}"
+    except FileNotFoundError:
+        return "-"
+
+
+def row(cond: str, d: dict, c: dict, cs: dict, c1: str, cs1: str, minutes: float) -> str:
     lat, jit, wake, mem = d["latency_ms"], d["release_jitter_ms"], d["wake_ms"], d["tick_memory"]
     return (f"| {cond} | {d['ticks']} | {d['deadline_misses']} "
             f"| {d['deadline_misses'] * 60 / minutes:.1f} "
@@ -52,23 +63,45 @@ def row(cond: str, d: dict, c: dict, cs: dict, minutes: float) -> str:
             f"| {jit['p999']:.2f} / {jit['max']:.2f} | {wake['p999']:.2f} / {wake['max']:.2f} "
             f"| {mem['system_allocations']} alloc, {mem['page_faults_minor']} / "
             f"{mem['page_faults_major']} faults "
-            f"| {c['p999_ms']:.2f} / {c['max_ms']:.2f} ({c['n']}) "
-            f"| {cs['p999_ms']:.2f} / {cs['max_ms']:.2f} ({cs['n']}) |")
+            f"| {c['p999_ms']:.2f} / {c['max_ms']:.2f} / {c1} "
+            f"| {cs['p999_ms']:.2f} / {cs['max_ms']:.2f} / {cs1} |")
+
+
+def opt_ms(v: float | None) -> str:
+    return "unknown" if v is None else f"{v:.0f} ms"
+
+
+def misses(cond: str, d: dict) -> list[str]:
+    """One line per itemised miss of the daemon's report (its `misses` block)."""
+    m = d.get("misses", {"recorded": [], "unrecorded": 0})
+    lines = [f"- {cond}, frame {r['seq']}: {r['latency_ms']:.2f} ms after capture; wake "
+             f"{r['wake_ms']:.2f} ms, tick {r['compute_ms']:.2f} ms of which "
+             f"{r['compute_cpu_ms']:.2f} ms on the CPU and {r['off_cpu_ms']:.2f} ms off it "
+             f"({r['voluntary_switches']} voluntary / {r['involuntary_switches']} involuntary "
+             f"switches); the CPU's steal {opt_ms(r.get('steal_ms'))}, interrupts "
+             f"{opt_ms(r.get('irq_ms'))}" for r in m["recorded"]]
+    if m["unrecorded"]:
+        lines.append(f"- {cond}: {m['unrecorded']} more misses, counted but not itemised")
+    return lines
 
 
 def main(out: str, minutes: float, conditions: list[str]) -> None:
     rows = ["| condition | ticks | misses | misses / h | latency p50 / p99 / p99.9 / max (ms) "
             "| release jitter p99.9 / max (ms) | wake p99.9 / max (ms) | tick memory "
-            "| cyclictest, daemon's core: p99.9 / max (ms) (samples) "
-            "| cyclictest, camera's core: p99.9 / max (ms) (samples) |",
+            "| cyclictest, daemon's core: p99.9 / max every 40 ms, max every 1 ms (ms) "
+            "| cyclictest, camera's core: the same (ms) |",
             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    missed: list[str] = []
     fig, axes = plt.subplots(1, len(conditions), figsize=(6 * len(conditions), 4.2), dpi=100,
                              sharey=True, layout="constrained", squeeze=False)
     for ax, cond in zip(axes[0], conditions):
         d = json.load(open(f"{out}/{cond}.daemon.json"))
         c = cyclictest(f"{out}/{cond}.cyclictest.txt")
         cs = cyclictest(f"{out}/{cond}.cyclictest-sim.txt")
-        rows.append(row(cond, d, c, cs, minutes))
+        c1 = every_ms_max(f"{out}/{cond}.cyclictest-1ms.txt")
+        cs1 = every_ms_max(f"{out}/{cond}.cyclictest-sim-1ms.txt")
+        rows.append(row(cond, d, c, cs, c1, cs1, minutes))
+        missed.extend(misses(cond, d))
         xs, ns = zip(*d["latency_histogram"])
         # One line per non-empty bucket: the tails are single samples far apart.
         ax.vlines(xs, 0.8, ns, color="#08519c", lw=1,
@@ -76,7 +109,7 @@ def main(out: str, minutes: float, conditions: list[str]) -> None:
         cx = sorted(c["hist"])
         ax.vlines([x / 1000 for x in cx], 0.8, [c["hist"][x] for x in cx],
                   color="#d94801", lw=1,
-                  label="cyclictest: wake-up latency on the daemon's core (1 us buckets)")
+                  label="cyclictest every 40 ms: wake-up latency on the daemon's core (1 us buckets)")
         deadline = d["config"]["loop"]["deadline_ms"]
         ax.axvline(deadline, color="black", ls="--", lw=1, label=f"deadline {deadline:g} ms")
         ax.set_yscale("log")
@@ -91,6 +124,7 @@ def main(out: str, minutes: float, conditions: list[str]) -> None:
     fig.suptitle(f"Soak, {minutes:g} min per condition, 25 Hz")
     fig.savefig(f"{out}/soak_latency.png")
     text = f"{minutes:g} min per condition\n\n" + "\n".join(rows) + "\n"
+    text += "\nMissed ticks:\n\n" + ("\n".join(missed) if missed else "none") + "\n"
     open(f"{out}/soak.md", "w").write(text)
     print(text, end="")
 
