@@ -82,6 +82,11 @@ def misses(cond: str, d: dict) -> list[str]:
              f"{opt_ms(r.get('irq_ms'))}" for r in m["recorded"]]
     if m["unrecorded"]:
         lines.append(f"- {cond}: {m['unrecorded']} more misses, counted but not itemised")
+    f = d.get("faulting_ticks", {"recorded": [], "unrecorded": 0})
+    lines += [f"- {cond}, page faults on tick {r['tick']} (frame {r['seq']}): {r['minor']} minor, "
+              f"{r['major']} major" for r in f["recorded"]]
+    if f["unrecorded"]:
+        lines.append(f"- {cond}: {f['unrecorded']} more faulting ticks, not itemised")
     return lines
 
 
@@ -124,7 +129,8 @@ def main(out: str, minutes: float, conditions: list[str]) -> None:
     fig.suptitle(f"Soak, {minutes:g} min per condition, 25 Hz")
     fig.savefig(f"{out}/soak_latency.png")
     text = f"{minutes:g} min per condition\n\n" + "\n".join(rows) + "\n"
-    text += "\nMissed ticks:\n\n" + ("\n".join(missed) if missed else "none") + "\n"
+    text += ("\nMissed and faulting ticks:\n\n" + ("\n".join(missed) if missed else "none")
+             + "\n")
     open(f"{out}/soak.md", "w").write(text)
     print(text, end="")
 

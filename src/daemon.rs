@@ -15,7 +15,10 @@ use serde::Serialize;
 use crate::clock::mono_ns;
 use crate::config::{Config, OverrunPolicy};
 use crate::controller::{encode, stop_output, Controller, FrameInfo, TaskStart, STOP_FLAGS};
-use crate::deadline::{DeadlineStats, MissLog, MissRecord, MissesReport, Summary, TickTiming};
+use crate::deadline::{
+    DeadlineStats, FaultLog, FaultRecord, LogReport, MissLog, MissRecord, MissReport, Summary,
+    TickTiming,
+};
 use crate::ipc::{Bus, ControllerPorts, IpcError, ServiceNames};
 use crate::msg::{cmd_flags, controller_state, episode_state, Rejection};
 use crate::policy::{ModelError, ModelMeta, Policy, PolicyOutput};
@@ -86,7 +89,9 @@ pub struct LatencyReport {
     /// System-allocator calls and page faults on the tick thread after warm-up, and the pool.
     pub tick_memory: TickMemory,
     /// Each missed tick with its wall and CPU time (`deadline::MissRecord`).
-    pub misses: MissesReport,
+    pub misses: LogReport<MissReport>,
+    /// Each tick that faulted a page (the first 16), to find what touched new memory.
+    pub faulting_ticks: LogReport<FaultRecord>,
 }
 
 /// Fixed-size rejection counters for the tick; turned into a map only for the report.
@@ -139,6 +144,7 @@ pub struct Daemon {
     tick_faults: (u64, u64),
     /// The run's missed ticks, itemised.
     misses: MissLog,
+    faulting_ticks: FaultLog,
     /// Steal and interrupt time of the control thread's CPU, when it is pinned to one.
     cpu_time: Option<CpuTimeReader>,
     /// `tick_memory::system_allocations()` when the loop started.
@@ -197,6 +203,7 @@ impl Daemon {
             warned_silence: false,
             tick_faults: (0, 0),
             misses: MissLog::default(),
+            faulting_ticks: FaultLog::default(),
             cpu_time: usize::try_from(granted.cpu)
                 .ok()
                 .and_then(CpuTimeReader::open),
@@ -236,6 +243,11 @@ impl Daemon {
                     self.last_frame = None;
                     self.last_sent = None;
                     self.warned_silence = false;
+                    // The robot's command subscriber, connected before the first tick.
+                    if let Err(error) = self.ports.commands.connect_new_subscribers() {
+                        self.counters.publish_errors += 1;
+                        self.telemetry.push(Event::PublishFailed { error });
+                    }
                     self.heartbeat();
                 }
                 Err(reason) => {
@@ -278,8 +290,20 @@ impl Daemon {
                 let start = self.tick_start();
                 self.tick(frame, &start);
                 let after = rt::thread_usage();
-                self.tick_faults.0 += after.faults_minor - start.thread.faults_minor;
-                self.tick_faults.1 += after.faults_major - start.thread.faults_major;
+                let minor = after.faults_minor - start.thread.faults_minor;
+                let major = after.faults_major - start.thread.faults_major;
+                if minor + major > 0 {
+                    self.tick_faults.0 += minor;
+                    self.tick_faults.1 += major;
+                    let fault = FaultRecord {
+                        tick: self.stats.ticks,
+                        seq: frame.seq,
+                        minor,
+                        major,
+                    };
+                    self.faulting_ticks.push(fault);
+                    self.telemetry.push(Event::PageFault { fault });
+                }
             }
             None => self.watch_silence(),
         }
@@ -517,6 +541,7 @@ impl Daemon {
             latency_histogram: s.obs_to_cmd.buckets_ms(),
             tick_memory: self.tick_memory(),
             misses: self.misses.report(),
+            faulting_ticks: self.faulting_ticks.report(),
         }
     }
 }

@@ -263,37 +263,35 @@ impl From<&MissRecord> for MissReport {
     }
 }
 
-/// The first [`MissLog::CAPACITY`] misses of a run, kept without allocating; later ones are
-/// only counted (a run with that many misses has a problem the first ones already show).
+/// The first `N` events of a kind in a run (misses, faulting ticks), kept without allocating;
+/// later ones are only counted: a run with that many has a problem the first ones already show.
 #[derive(Debug)]
-pub struct MissLog {
-    recorded: [MissRecord; MissLog::CAPACITY],
+pub struct FixedLog<T, const N: usize> {
+    recorded: [T; N],
     len: usize,
     unrecorded: u64,
 }
 
-impl Default for MissLog {
+impl<T: Copy + Default, const N: usize> Default for FixedLog<T, N> {
     fn default() -> Self {
         Self {
-            recorded: [MissRecord::default(); MissLog::CAPACITY],
+            recorded: [T::default(); N],
             len: 0,
             unrecorded: 0,
         }
     }
 }
 
-/// The report's `misses` block.
+/// A [`FixedLog`] in the report.
 #[derive(Debug, Clone, PartialEq, Serialize, Default)]
-pub struct MissesReport {
-    pub recorded: Vec<MissReport>,
-    /// Misses after the first `MissLog::CAPACITY`, counted but not itemised.
+pub struct LogReport<R> {
+    pub recorded: Vec<R>,
+    /// Events after the first `N`, counted but not itemised.
     pub unrecorded: u64,
 }
 
-impl MissLog {
-    pub const CAPACITY: usize = 64;
-
-    pub fn push(&mut self, m: MissRecord) {
+impl<T: Copy, const N: usize> FixedLog<T, N> {
+    pub fn push(&mut self, m: T) {
         match self.recorded.get_mut(self.len) {
             Some(slot) => {
                 *slot = m;
@@ -303,17 +301,36 @@ impl MissLog {
         }
     }
 
-    /// For the report (allocates: shutdown only).
-    pub fn report(&self) -> MissesReport {
-        MissesReport {
-            recorded: self.recorded[..self.len]
-                .iter()
-                .map(MissReport::from)
-                .collect(),
+    /// For the report, each entry converted to its report form (allocates: shutdown only).
+    pub fn report<R: for<'a> From<&'a T>>(&self) -> LogReport<R> {
+        LogReport {
+            recorded: self.recorded[..self.len].iter().map(R::from).collect(),
             unrecorded: self.unrecorded,
         }
     }
 }
+
+/// The first 64 misses of a run.
+pub type MissLog = FixedLog<MissRecord, 64>;
+
+/// A tick during which the control thread faulted a page: which one, and how many faults.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct FaultRecord {
+    /// Ticks completed in the run when it ended (1 = the first).
+    pub tick: u64,
+    pub seq: u64,
+    pub minor: u64,
+    pub major: u64,
+}
+
+impl From<&FaultRecord> for FaultRecord {
+    fn from(f: &FaultRecord) -> Self {
+        *f
+    }
+}
+
+/// The first 16 faulting ticks of a run.
+pub type FaultLog = FixedLog<FaultRecord, 16>;
 
 #[cfg(test)]
 mod tests {
@@ -347,14 +364,14 @@ mod tests {
     #[test]
     fn the_miss_log_keeps_the_first_misses_and_counts_the_rest() {
         let mut log = MissLog::default();
-        for seq in 0..(MissLog::CAPACITY as u64 + 5) {
+        for seq in 0..69 {
             log.push(MissRecord {
                 seq,
                 ..Default::default()
             });
         }
-        let r = log.report();
-        assert_eq!(r.recorded.len(), MissLog::CAPACITY);
+        let r: LogReport<MissReport> = log.report();
+        assert_eq!(r.recorded.len(), 64);
         assert_eq!((r.recorded[0].seq, r.unrecorded), (0, 5));
     }
 

@@ -72,6 +72,7 @@ fn check_shared_memory(need: u64) -> Result<(), IpcError> {
 pub enum PublishError {
     Loan(iceoryx2::port::LoanError),
     Send(iceoryx2::port::SendError),
+    Connect(iceoryx2::port::update_connections::ConnectionFailure),
 }
 
 impl core::fmt::Display for PublishError {
@@ -79,6 +80,7 @@ impl core::fmt::Display for PublishError {
         match self {
             PublishError::Loan(e) => write!(f, "cannot loan a sample: {e}"),
             PublishError::Send(e) => write!(f, "cannot send a sample: {e}"),
+            PublishError::Connect(e) => write!(f, "cannot connect to a new subscriber: {e}"),
         }
     }
 }
@@ -185,6 +187,17 @@ impl<T: Message> Publisher<T> {
         fill(sample.payload_mut());
         sample.send().map_err(PublishError::Send)?;
         Ok(())
+    }
+
+    /// Connects to subscribers that appeared since the last send. A send does this itself, but
+    /// a first connection maps the subscriber's shared memory (a system call, and with
+    /// `mlockall` a page fault): the controller calls this when a task starts, so its first
+    /// tick finds the robot connected.
+    pub fn connect_new_subscribers(&self) -> Result<(), PublishError> {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        self.port
+            .update_connections()
+            .map_err(PublishError::Connect)
     }
 
     /// Sequence number of the last message sent (0 before the first).

@@ -46,6 +46,10 @@ pub enum Event {
         seq: u64,
         error: InferError,
     },
+    /// The control thread faulted a page during a tick: memory the set-up did not touch.
+    PageFault {
+        fault: crate::deadline::FaultRecord,
+    },
     PublishFailed {
         error: PublishError,
     },
@@ -145,6 +149,7 @@ struct Limiters {
     stale: Limiter,
     deadline: Limiter,
     infer: Limiter,
+    fault: Limiter,
 }
 
 /// Logs `line()` unless `limiter` holds it back; first says how many were held back before.
@@ -228,6 +233,14 @@ fn log_events(rx: Receiver<Event>) {
                         m.involuntary_switches,
                         opt_ms(m.steal_ms),
                         opt_ms(m.irq_ms)
+                    )
+                })
+            }
+            Event::PageFault { fault: f } => {
+                limited(&mut lim.fault, start, Warn, "page fault", || {
+                    format!(
+                        "page fault on the tick: {} minor / {} major on frame {} (tick {})",
+                        f.minor, f.major, f.seq, f.tick
                     )
                 })
             }

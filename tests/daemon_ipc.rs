@@ -248,6 +248,28 @@ fn daemon_answers_good_frames_and_rejects_bad_ones_across_processes() {
         assert_eq!(rejected[name], 1, "{name} not counted once: {rejected}");
     }
     assert!(report["latency_ms"]["p50"].as_f64().unwrap() > 0.0);
+    // Each faulting tick is itemised, and the items add up to the counts (this test's daemon
+    // runs without mlockall, so its first ticks may fault).
+    let faulting = &report["faulting_ticks"];
+    let mem = &report["tick_memory"];
+    let items = faulting["recorded"]
+        .as_array()
+        .expect("faulting_ticks.recorded");
+    let sum = |k: &str| items.iter().map(|f| f[k].as_u64().unwrap()).sum::<u64>();
+    assert_eq!(faulting["unrecorded"], 0, "{faulting}");
+    assert_eq!(
+        sum("minor"),
+        mem["page_faults_minor"].as_u64().unwrap(),
+        "{faulting} {mem}"
+    );
+    assert_eq!(
+        sum("major"),
+        mem["page_faults_major"].as_u64().unwrap(),
+        "{faulting} {mem}"
+    );
+    assert!(items
+        .iter()
+        .all(|f| f["minor"].as_u64().unwrap() + f["major"].as_u64().unwrap() > 0));
     let log = daemon.log_text();
     assert!(
         log.contains("repeated sequence number") && log.contains("NaN"),
