@@ -74,12 +74,16 @@ def opt_ms(v: float | None) -> str:
 def misses(cond: str, d: dict) -> list[str]:
     """One line per itemised miss of the daemon's report (its `misses` block)."""
     m = d.get("misses", {"recorded": [], "unrecorded": 0})
-    lines = [f"- {cond}, frame {r['seq']}: {r['latency_ms']:.2f} ms after capture; wake "
-             f"{r['wake_ms']:.2f} ms, tick {r['compute_ms']:.2f} ms of which "
-             f"{r['compute_cpu_ms']:.2f} ms on the CPU and {r['off_cpu_ms']:.2f} ms off it "
-             f"({r['voluntary_switches']} voluntary / {r['involuntary_switches']} involuntary "
-             f"switches); the CPU's steal {opt_ms(r.get('steal_ms'))}, interrupts "
-             f"{opt_ms(r.get('irq_ms'))}" for r in m["recorded"]]
+    lines = []
+    for r in m["recorded"]:
+        # Reports before the fields were renamed call the tick "compute".
+        tick = r.get("tick_ms", r.get("compute_ms"))
+        cpu = r.get("tick_cpu_ms", r.get("compute_cpu_ms"))
+        lines.append(f"- {cond}, frame {r['seq']}: {r['latency_ms']:.2f} ms after capture; wake "
+                     f"{r['wake_ms']:.2f} ms, tick {tick:.2f} ms of which {cpu:.2f} ms on the "
+                     f"CPU and {r['off_cpu_ms']:.2f} ms off it ({r['voluntary_switches']} "
+                     f"voluntary / {r['involuntary_switches']} involuntary switches); CPU stolen "
+                     f"since the previous tick {opt_ms(r.get('steal_ms'))}")
     if m["unrecorded"]:
         lines.append(f"- {cond}: {m['unrecorded']} more misses, counted but not itemised")
     f = d.get("faulting_ticks", {"recorded": [], "unrecorded": 0})
@@ -87,6 +91,9 @@ def misses(cond: str, d: dict) -> list[str]:
               f"{r['major']} major" for r in f["recorded"]]
     if f["unrecorded"]:
         lines.append(f"- {cond}: {f['unrecorded']} more faulting ticks, not itemised")
+    if d.get("connect_page_faults"):
+        lines.append(f"- {cond}: {d['connect_page_faults']} page faults connecting to the robot "
+                     "at a task start (outside ticks)")
     return lines
 
 

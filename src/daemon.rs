@@ -22,7 +22,7 @@ use crate::deadline::{
 use crate::ipc::{Bus, ControllerPorts, IpcError, ServiceNames};
 use crate::msg::{cmd_flags, controller_state, episode_state, Rejection};
 use crate::policy::{ModelError, ModelMeta, Policy, PolicyOutput};
-use crate::rt::{self, CpuTime, CpuTimeReader, Granted, ThreadUsage};
+use crate::rt::{self, Granted, StealClock, ThreadUsage};
 use crate::telemetry::{spawn_logger, Event, Telemetry};
 use crate::tick_memory::{self, PoolError, TickMemory};
 
@@ -92,6 +92,9 @@ pub struct LatencyReport {
     pub misses: LogReport<MissReport>,
     /// Each tick that faulted a page (the first 16), to find what touched new memory.
     pub faulting_ticks: LogReport<FaultRecord>,
+    /// Page faults on the control thread while connecting to a new robot at a task start,
+    /// outside ticks (one per new robot process: mapping its shared memory).
+    pub connect_page_faults: u64,
 }
 
 /// Fixed-size rejection counters for the tick; turned into a map only for the report.
@@ -116,10 +119,11 @@ impl RejectionCounts {
     }
 }
 
-/// The thread's and its CPU's figures when a tick began.
+/// The control thread's figures when a tick began, to explain a miss at its end.
 struct TickStart {
+    seq: u64,
+    wall_ns: u64,
     thread: ThreadUsage,
-    cpu: Option<CpuTime>,
 }
 
 pub struct Daemon {
@@ -145,8 +149,15 @@ pub struct Daemon {
     /// The run's missed ticks, itemised.
     misses: MissLog,
     faulting_ticks: FaultLog,
-    /// Steal and interrupt time of the control thread's CPU, when it is pinned to one.
-    cpu_time: Option<CpuTimeReader>,
+    /// Steal time of the control thread's CPU, when it is pinned to one, and its reading at
+    /// the end of the last tick.
+    steal: Option<StealClock>,
+    steal_at_last_tick_ns: Option<u64>,
+    /// A miss waiting for the next tick's steal reading, and the reading from before it.
+    miss_awaiting_steal: Option<(MissRecord, Option<OverrunPolicy>, Option<u64>)>,
+    /// Page faults on the control thread while it connected to a new robot at a task start
+    /// (outside ticks): mapping a new peer's shared memory.
+    connect_faults: u64,
     /// `tick_memory::system_allocations()` when the loop started.
     system_allocations_at_start: u64,
 }
@@ -204,9 +215,10 @@ impl Daemon {
             tick_faults: (0, 0),
             misses: MissLog::default(),
             faulting_ticks: FaultLog::default(),
-            cpu_time: usize::try_from(granted.cpu)
-                .ok()
-                .and_then(CpuTimeReader::open),
+            steal: usize::try_from(granted.cpu).ok().and_then(StealClock::open),
+            steal_at_last_tick_ns: None,
+            miss_awaiting_steal: None,
+            connect_faults: 0,
             system_allocations_at_start: 0,
             cfg,
         })
@@ -243,11 +255,16 @@ impl Daemon {
                     self.last_frame = None;
                     self.last_sent = None;
                     self.warned_silence = false;
-                    // The robot's command subscriber, connected before the first tick.
+                    // The robot's command subscriber, connected before the first tick (the
+                    // first connection maps its shared memory: a page fault, counted here).
+                    let before = rt::thread_usage();
                     if let Err(error) = self.ports.commands.connect_new_subscribers() {
                         self.counters.publish_errors += 1;
                         self.telemetry.push(Event::PublishFailed { error });
                     }
+                    let after = rt::thread_usage();
+                    self.connect_faults += (after.faults_minor + after.faults_major)
+                        - (before.faults_minor + before.faults_major);
                     self.heartbeat();
                 }
                 Err(reason) => {
@@ -287,7 +304,11 @@ impl Daemon {
         }
         match newest {
             Some(frame) => {
-                let start = self.tick_start();
+                let start = TickStart {
+                    seq: frame.seq,
+                    wall_ns: mono_ns(),
+                    thread: rt::thread_usage(),
+                };
                 self.tick(frame, &start);
                 let after = rt::thread_usage();
                 let minor = after.faults_minor - start.thread.faults_minor;
@@ -311,14 +332,6 @@ impl Daemon {
         if now.saturating_sub(self.last_heartbeat_ns) as f64 >= self.cfg.control.heartbeat_ms * 1e6
         {
             self.heartbeat();
-        }
-    }
-
-    /// The thread's and its CPU's figures as a tick begins, to explain a miss at its end.
-    fn tick_start(&self) -> TickStart {
-        TickStart {
-            thread: rt::thread_usage(),
-            cpu: self.cpu_time.as_ref().and_then(CpuTimeReader::read),
         }
     }
 
@@ -405,27 +418,33 @@ impl Daemon {
         let missed = self
             .stats
             .record(timing, self.cfg.period_ns(), self.cfg.deadline_ns());
+        // Steal is read after the publish, off the path from capture to command. A miss is
+        // completed and logged one tick later, when the stall it may explain has been
+        // accounted (`MissRecord::steal_ns`).
+        let steal_now = self.steal.as_ref().and_then(StealClock::read_ns);
+        if let Some((miss, overrun, from)) = self.miss_awaiting_steal.take() {
+            let steal = from.zip(steal_now).map(|(a, b)| b.saturating_sub(a));
+            self.complete_miss(miss, overrun, steal);
+        }
+        let steal_before = self.steal_at_last_tick_ns;
+        self.steal_at_last_tick_ns = steal_now;
         if missed {
             let now = rt::thread_usage();
-            let cpu = self.cpu_time.as_ref().and_then(CpuTimeReader::read);
-            let during = |f: fn(&CpuTime) -> u64| match (start.cpu, cpu) {
-                (Some(a), Some(b)) => Some(f(&b).saturating_sub(f(&a))),
-                _ => None,
-            };
-            let (start, now) = (&start.thread, now);
+            let then = &start.thread;
             let miss = MissRecord {
-                seq: self.last_frame.map_or(0, |f| f.seq),
+                seq: start.seq,
                 latency_ns: timing.published_ns.saturating_sub(timing.capture_ns),
                 wake_ns: timing.receive_ns.saturating_sub(timing.capture_ns),
-                compute_ns: timing.published_ns.saturating_sub(timing.receive_ns),
-                compute_cpu_ns: now.cpu_ns.saturating_sub(start.cpu_ns),
-                voluntary_switches: now.voluntary_switches - start.voluntary_switches,
-                involuntary_switches: now.involuntary_switches - start.involuntary_switches,
-                steal_ns: during(|c| c.steal_ns),
-                irq_ns: during(|c| c.irq_ns),
+                tick_ns: timing.published_ns.saturating_sub(start.wall_ns),
+                tick_cpu_ns: now.cpu_ns.saturating_sub(then.cpu_ns),
+                voluntary_switches: now.voluntary_switches - then.voluntary_switches,
+                involuntary_switches: now.involuntary_switches - then.involuntary_switches,
+                steal_ns: None,
             };
-            self.misses.push(miss);
-            self.telemetry.push(Event::DeadlineMiss { miss, overrun });
+            match self.steal {
+                Some(_) => self.miss_awaiting_steal = Some((miss, overrun, steal_before)),
+                None => self.complete_miss(miss, overrun, None),
+            }
         }
         if self.stats.ticks.is_multiple_of(250) {
             self.telemetry.push(Event::Progress {
@@ -435,6 +454,17 @@ impl Daemon {
                 memory: self.tick_memory(),
             });
         }
+    }
+
+    fn complete_miss(
+        &mut self,
+        mut miss: MissRecord,
+        overrun: Option<OverrunPolicy>,
+        steal_ns: Option<u64>,
+    ) {
+        miss.steal_ns = steal_ns;
+        self.misses.push(miss);
+        self.telemetry.push(Event::DeadlineMiss { miss, overrun });
     }
 
     fn publish(&mut self, frame: &FrameInfo, out: &PolicyOutput, flags: u32, compute_ns: u64) {
@@ -495,6 +525,9 @@ impl Daemon {
     /// Stops the arm (zero motion, gripper kept), says so, and writes the report.
     fn shutdown(mut self) -> Result<LatencyReport, DaemonError> {
         rt::drop_priority();
+        if let Some((miss, overrun, _)) = self.miss_awaiting_steal.take() {
+            self.complete_miss(miss, overrun, None);
+        }
         if let (Some(frame), Some(_)) = (self.last_frame, self.ctl.episode()) {
             let hold = stop_output(self.last_sent);
             self.publish(&frame, &hold, cmd_flags::HOLD | cmd_flags::SAFE_STOP, 0);
@@ -542,6 +575,7 @@ impl Daemon {
             tick_memory: self.tick_memory(),
             misses: self.misses.report(),
             faulting_ticks: self.faulting_ticks.report(),
+            connect_page_faults: self.connect_faults,
         }
     }
 }

@@ -206,27 +206,29 @@ impl DeadlineStats {
 
 /// Where a missed tick's time went: what the daemon's report lists for each miss, so that a
 /// miss is explained by the run's own figures. A tick whose wall time far exceeds its CPU time
-/// was not running: preempted (involuntary switches), blocked (voluntary switches), or its CPU
-/// was busy with interrupts or stalled by the hypervisor (steal time; both are read from
-/// /proc/stat for the CPU the thread is pinned to).
+/// was not running: preempted (involuntary switches), blocked (voluntary switches), or, with
+/// neither, its virtual CPU was stalled by the hypervisor (steal time, read from /proc/stat
+/// for the CPU the thread is pinned to). On a kernel without `CONFIG_IRQ_TIME_ACCOUNTING`, as
+/// here, interrupt time is charged to the interrupted thread, so it reads as CPU time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct MissRecord {
     pub seq: u64,
     /// Capture to command publish.
     pub latency_ns: u64,
-    /// Capture to the tick's start (the camera's side and the controller's wake-up).
+    /// Capture to the frame's arrival (the camera's side and the controller's wake-up).
     pub wake_ns: u64,
-    /// The tick's start to command publish, wall time.
-    pub compute_ns: u64,
+    /// The tick's start (after the frame queue was drained) to command publish, wall time.
+    pub tick_ns: u64,
     /// CPU time the control thread got in that interval.
-    pub compute_cpu_ns: u64,
+    pub tick_cpu_ns: u64,
     pub voluntary_switches: u64,
     pub involuntary_switches: u64,
-    /// Time stolen from the thread's CPU by the hypervisor during the tick (10 ms steps);
-    /// `None` when the thread is not pinned.
+    /// Time stolen from the thread's CPU by the hypervisor between the end of the previous
+    /// tick and the end of the next one (10 ms steps). The kernel accounts steal at its next
+    /// timer tick after the virtual CPU runs again, so a reading at the end of the missed tick
+    /// itself can lag the stall it explains. `None` when the thread is not pinned, or the run
+    /// ended before the next tick.
     pub steal_ns: Option<u64>,
-    /// Interrupt time on that CPU during the tick (10 ms steps).
-    pub irq_ns: Option<u64>,
 }
 
 /// One missed tick in the report, ms.
@@ -235,14 +237,13 @@ pub struct MissReport {
     pub seq: u64,
     pub latency_ms: f64,
     pub wake_ms: f64,
-    pub compute_ms: f64,
-    pub compute_cpu_ms: f64,
-    /// `compute_ms - compute_cpu_ms`: time in the tick the thread was not on a CPU.
+    pub tick_ms: f64,
+    pub tick_cpu_ms: f64,
+    /// `tick_ms - tick_cpu_ms`: time in the tick the thread was not on a CPU.
     pub off_cpu_ms: f64,
     pub voluntary_switches: u64,
     pub involuntary_switches: u64,
     pub steal_ms: Option<f64>,
-    pub irq_ms: Option<f64>,
 }
 
 impl From<&MissRecord> for MissReport {
@@ -252,13 +253,12 @@ impl From<&MissRecord> for MissReport {
             seq: m.seq,
             latency_ms: ms(m.latency_ns),
             wake_ms: ms(m.wake_ns),
-            compute_ms: ms(m.compute_ns),
-            compute_cpu_ms: ms(m.compute_cpu_ns),
-            off_cpu_ms: ms(m.compute_ns.saturating_sub(m.compute_cpu_ns)),
+            tick_ms: ms(m.tick_ns),
+            tick_cpu_ms: ms(m.tick_cpu_ns),
+            off_cpu_ms: ms(m.tick_ns.saturating_sub(m.tick_cpu_ns)),
             voluntary_switches: m.voluntary_switches,
             involuntary_switches: m.involuntary_switches,
             steal_ms: m.steal_ns.map(ms),
-            irq_ms: m.irq_ns.map(ms),
         }
     }
 }
@@ -316,7 +316,8 @@ pub type MissLog = FixedLog<MissRecord, 64>;
 /// A tick during which the control thread faulted a page: which one, and how many faults.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
 pub struct FaultRecord {
-    /// Ticks completed in the run when it ended (1 = the first).
+    /// Ticks recorded in the run when it ended (1 = the first). A frame answered without a
+    /// tick record (stale, or the arm stopped) carries the number of the tick before it.
     pub tick: u64,
     pub seq: u64,
     pub minor: u64,
@@ -342,20 +343,19 @@ mod tests {
             seq: 40,
             latency_ns: 37_000_000,
             wake_ns: 1_000_000,
-            compute_ns: 36_000_000,
-            compute_cpu_ns: 8_000_000,
+            tick_ns: 36_000_000,
+            tick_cpu_ns: 8_000_000,
             voluntary_switches: 0,
             involuntary_switches: 0,
             steal_ns: Some(30_000_000),
-            irq_ns: None,
         };
         let r = MissReport::from(&m);
-        assert_eq!((r.seq, r.compute_ms, r.compute_cpu_ms), (40, 36.0, 8.0));
-        assert_eq!(r.off_cpu_ms, 28.0);
-        assert_eq!((r.steal_ms, r.irq_ms), (Some(30.0), None));
-        // CPU time over wall time (coarse clocks) is not negative off-CPU time.
+        assert_eq!((r.seq, r.tick_ms, r.tick_cpu_ms), (40, 36.0, 8.0));
+        assert_eq!((r.off_cpu_ms, r.steal_ms), (28.0, Some(30.0)));
+        // CPU time over wall time (the clocks are read at slightly different instants) is not
+        // negative off-CPU time.
         let r = MissReport::from(&MissRecord {
-            compute_cpu_ns: 40_000_000,
+            tick_cpu_ns: 40_000_000,
             ..m
         });
         assert_eq!(r.off_cpu_ms, 0.0);

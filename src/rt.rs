@@ -162,73 +162,63 @@ pub fn thread_usage() -> ThreadUsage {
     }
 }
 
-/// Time one CPU spent outside its tasks so far, from `/proc/stat`: stolen by the hypervisor
-/// (the virtual CPU was not running) and serving interrupts. Both are excluded from a thread's
-/// CPU time, so they are what explains a tick that was off the CPU with no context switch.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct CpuTime {
-    pub steal_ns: u64,
-    /// Hard and soft interrupts.
-    pub irq_ns: u64,
-}
-
-/// Reads [`CpuTime`] of one CPU. Opened at setup; each read is one `pread` into a stack
-/// buffer, parsed in place (about 1 KB of text on 2 CPUs, a few microseconds): no allocation.
-/// The kernel counts in USER_HZ ticks (10 ms here), so figures are that coarse.
-pub struct CpuTimeReader {
+/// Reads the time the hypervisor has stolen from one CPU so far (`/proc/stat`, its `steal`
+/// column): time the virtual CPU was not running at all. With
+/// `CONFIG_PARAVIRT_TIME_ACCOUNTING` it is not counted as any thread's CPU time, so it explains
+/// a tick that was off the CPU without a context switch. Opened at setup; each read is one
+/// `pread` into a stack buffer, parsed in place (about 1 KB of text on 2 CPUs): no allocation.
+/// The kernel counts in USER_HZ ticks (10 ms here), so the figure is that coarse.
+pub struct StealClock {
     file: std::fs::File,
-    cpu: usize,
+    /// `cpuN ` as it starts the CPU's line.
+    prefix: [u8; 24],
+    prefix_len: usize,
     ns_per_tick: u64,
 }
 
-impl CpuTimeReader {
-    /// For the CPU the control thread is pinned to; `None` where /proc/stat cannot be read.
+impl StealClock {
+    /// For `cpu` (the one the control thread is pinned to); `None` where /proc/stat cannot be
+    /// read or has no such CPU.
     pub fn open(cpu: usize) -> Option<Self> {
+        let mut prefix = [0u8; 24];
+        let prefix_len = {
+            let mut w = std::io::Cursor::new(&mut prefix[..]);
+            std::io::Write::write_fmt(&mut w, format_args!("cpu{cpu} ")).ok()?;
+            w.position() as usize
+        };
         // SAFETY: sysconf has no preconditions.
         let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
-        let file = std::fs::File::open("/proc/stat").ok()?;
-        let reader = Self {
-            file,
-            cpu,
+        let clock = Self {
+            file: std::fs::File::open("/proc/stat").ok()?,
+            prefix,
+            prefix_len,
             ns_per_tick: 1_000_000_000 / hz.max(1) as u64,
         };
-        reader.read().map(|_| reader)
+        clock.read_ns().map(|_| clock)
     }
 
-    pub fn read(&self) -> Option<CpuTime> {
+    /// Stolen time so far, ns.
+    pub fn read_ns(&self) -> Option<u64> {
         use std::os::unix::fs::FileExt;
         let mut buf = [0u8; 8192];
         let n = self.file.read_at(&mut buf, 0).ok()?;
-        let (irq, softirq, steal) = cpu_line_fields(&buf[..n], self.cpu)?;
-        Some(CpuTime {
-            steal_ns: steal * self.ns_per_tick,
-            irq_ns: (irq + softirq) * self.ns_per_tick,
-        })
+        let ticks = steal_field(&buf[..n], &self.prefix[..self.prefix_len])?;
+        Some(ticks * self.ns_per_tick)
     }
 }
 
-/// The irq, softirq and steal fields (USER_HZ ticks) of `cpuN`'s line in /proc/stat's text.
-fn cpu_line_fields(text: &[u8], cpu: usize) -> Option<(u64, u64, u64)> {
-    let mut want = [0u8; 24];
-    let len = {
-        let mut w = std::io::Cursor::new(&mut want[..]);
-        std::io::Write::write_fmt(&mut w, format_args!("cpu{cpu} ")).ok()?;
-        w.position() as usize
-    };
-    let prefix = &want[..len];
+/// The steal field (USER_HZ ticks) of the line that starts with `prefix` (`cpuN `) in
+/// /proc/stat's text.
+fn steal_field(text: &[u8], prefix: &[u8]) -> Option<u64> {
     let line = text
         .split(|&b| b == b'\n')
         .find(|l| l.starts_with(prefix))?;
     // user nice system idle iowait irq softirq steal ...
-    let mut fields = line[prefix.len()..]
+    let steal = line[prefix.len()..]
         .split(|&b| b == b' ')
         .filter(|f| !f.is_empty())
-        .map(|f| std::str::from_utf8(f).ok()?.parse::<u64>().ok());
-    let mut nth = |n: usize| fields.nth(n).flatten();
-    let irq = nth(5)?;
-    let softirq = nth(0)?;
-    let steal = nth(0)?;
-    Some((irq, softirq, steal))
+        .nth(7)?;
+    std::str::from_utf8(steal).ok()?.parse().ok()
 }
 
 /// Returns the calling thread to the default scheduler (used by tests and after shutdown).
@@ -264,19 +254,24 @@ mod tests {
     }
 
     #[test]
-    fn a_cpus_steal_and_interrupt_time_are_read_from_its_proc_stat_line() {
+    fn a_cpus_steal_time_is_read_from_its_proc_stat_line() {
         let text = b"cpu  2247935 150879 152238 1436864 6524 0 1306 13468 0 0\n\
                      cpu0 1152176 136054 76702 672235 1602 0 159 7225 0 0\n\
                      cpu1 1095759 14825 75536 764629 4921 3 1146 6243 0 0\n\
                      intr 1 2 3\n";
-        assert_eq!(cpu_line_fields(text, 0), Some((0, 159, 7225)));
-        assert_eq!(cpu_line_fields(text, 1), Some((3, 1146, 6243)));
-        assert_eq!(cpu_line_fields(text, 2), None, "no such CPU");
-        assert_eq!(cpu_line_fields(b"cpu1 1 2 3\n", 1), None, "too few fields");
-        // The running kernel's own file parses, for a CPU that exists.
-        let reader = CpuTimeReader::open(0).expect("/proc/stat");
-        let a = reader.read().unwrap();
-        assert!(reader.read().unwrap().steal_ns >= a.steal_ns);
+        assert_eq!(steal_field(text, b"cpu0 "), Some(7225));
+        assert_eq!(steal_field(text, b"cpu1 "), Some(6243));
+        assert_eq!(steal_field(text, b"cpu2 "), None, "no such CPU");
+        assert_eq!(
+            steal_field(b"cpu1 1 2 3\n", b"cpu1 "),
+            None,
+            "too few fields"
+        );
+        // The running kernel's own file parses, for a CPU that exists, and never goes back.
+        let clock = StealClock::open(0).expect("/proc/stat");
+        let a = clock.read_ns().unwrap();
+        assert!(clock.read_ns().unwrap() >= a);
+        assert!(StealClock::open(4096).is_none());
     }
 
     #[test]

@@ -217,22 +217,23 @@ fn log_events(rx: Receiver<Event>) {
                     let m = crate::deadline::MissReport::from(&miss);
                     let policy = match overrun {
                         Some(p) => format!("overrun policy {p:?}"),
-                        None => "inference was on time".into(),
+                        None => "no overrun policy applied".into(),
                     };
+                    let steal = m
+                        .steal_ms
+                        .map_or_else(|| "unknown".into(), |v| format!("{v:.0} ms"));
                     format!(
                         "deadline miss on frame {}: command {:.2} ms after capture (wake {:.2} ms; tick \
                          {:.2} ms, of it {:.2} ms on the CPU and {:.2} ms off it, {} / {} voluntary / \
-                         involuntary switches; CPU stolen {}, in interrupts {}); {policy}",
+                         involuntary switches; CPU stolen since the last tick {steal}); {policy}",
                         m.seq,
                         m.latency_ms,
                         m.wake_ms,
-                        m.compute_ms,
-                        m.compute_cpu_ms,
+                        m.tick_ms,
+                        m.tick_cpu_ms,
                         m.off_cpu_ms,
                         m.voluntary_switches,
                         m.involuntary_switches,
-                        opt_ms(m.steal_ms),
-                        opt_ms(m.irq_ms)
                     )
                 })
             }
@@ -272,11 +273,6 @@ fn log_events(rx: Receiver<Event>) {
             ),
         }
     }
-}
-
-/// "12 ms", or "unknown" where the figure was not available.
-fn opt_ms(v: Option<f64>) -> String {
-    v.map_or_else(|| "unknown".into(), |v| format!("{v:.0} ms"))
 }
 
 #[cfg(test)]

@@ -351,14 +351,22 @@ fn overrun_hold_repeats_the_last_sent_command_flagged() {
         .map(|m| m["seq"].as_u64().unwrap())
         .collect();
     assert_eq!(seqs, [1, 2, 3, 4], "{misses:#}");
-    for m in recorded {
+    let pinned = run.report["granted"]["cpu"].as_i64().unwrap() >= 0;
+    for (i, m) in recorded.iter().enumerate() {
         let f = |k: &str| m[k].as_f64().unwrap_or_else(|| panic!("{k} in {m}"));
-        assert!(f("latency_ms") > 0.001 && f("compute_ms") > 0.0, "{m}");
+        assert!(f("latency_ms") > 0.001 && f("tick_ms") > 0.0, "{m}");
         // The tick ran the policy: CPU time was spent, and none beyond the wall time (clock
         // granularity aside).
-        assert!(f("compute_cpu_ms") > 0.0, "{m}");
-        assert!(f("compute_cpu_ms") <= f("compute_ms") + 1.0, "{m}");
-        assert!((f("off_cpu_ms") - (f("compute_ms") - f("compute_cpu_ms")).max(0.0)).abs() < 1e-9);
+        assert!(f("tick_cpu_ms") > 0.0, "{m}");
+        assert!(f("tick_cpu_ms") <= f("tick_ms") + 1.0, "{m}");
+        assert!((f("off_cpu_ms") - (f("tick_ms") - f("tick_cpu_ms")).max(0.0)).abs() < 1e-9);
+        // Steal time is known where the daemon got its CPU pinned (root), and only there; it
+        // is read at the next tick, which the last miss of the run never had.
+        let last = i + 1 == recorded.len();
+        match (pinned, last) {
+            (false, _) | (true, true) => assert!(m["steal_ms"].is_null(), "{m}"),
+            (true, false) => assert!(f("steal_ms") >= 0.0, "{m}"),
+        }
     }
     assert!(
         run.log.contains("deadline miss on frame 1:") && run.log.contains("on the CPU"),
