@@ -5,7 +5,8 @@
 For each condition: the daemon's JSON report (OUT/COND.daemon.json) and cyclictest's histogram
 output on the daemon's core and on the camera's, woken every 40 ms (OUT/COND.cyclictest.txt,
 OUT/COND.cyclictest-sim.txt) and every 1 ms (the same with -1ms before .txt; only their max is
-shown, as the 40 ms percentiles are the ones that compare with the loop's). Writes OUT/soak.md (a Markdown table) and OUT/soak_latency.png
+shown, as the 40 ms percentiles are the ones that compare with the loop's). Needs the reports of
+this version of the daemon (with `misses`, `faulting_ticks` and `connect_page_faults`). Writes OUT/soak.md (a Markdown table) and OUT/soak_latency.png
 (capture-to-command latency per condition, with cyclictest's wake-up latency on the daemon's
 core beside it, both on a log count axis). Below the table, each missed tick as the daemon
 itemised it: its wall time against the CPU time the control thread got, so a miss from a stalled
@@ -47,15 +48,7 @@ def cyclictest(path: str) -> dict:
     return {"hist": hist, "max_ms": mx / 1000, "p999_ms": p999 / 1000, "n": total}
 
 
-def every_ms_max(path: str) -> str:
-    """The max of the 1 ms cyclictest beside the 40 ms one; '-' for a run that had none."""
-    try:
-        return f"{cyclictest(path)['max_ms']:.2f}"
-    except FileNotFoundError:
-        return "-"
-
-
-def row(cond: str, d: dict, c: dict, cs: dict, c1: str, cs1: str, minutes: float) -> str:
+def row(cond: str, d: dict, c: dict, cs: dict, c1: dict, cs1: dict, minutes: float) -> str:
     lat, jit, wake, mem = d["latency_ms"], d["release_jitter_ms"], d["wake_ms"], d["tick_memory"]
     return (f"| {cond} | {d['ticks']} | {d['deadline_misses']} "
             f"| {d['deadline_misses'] * 60 / minutes:.1f} "
@@ -63,8 +56,8 @@ def row(cond: str, d: dict, c: dict, cs: dict, c1: str, cs1: str, minutes: float
             f"| {jit['p999']:.2f} / {jit['max']:.2f} | {wake['p999']:.2f} / {wake['max']:.2f} "
             f"| {mem['system_allocations']} alloc, {mem['page_faults_minor']} / "
             f"{mem['page_faults_major']} faults "
-            f"| {c['p999_ms']:.2f} / {c['max_ms']:.2f} / {c1} "
-            f"| {cs['p999_ms']:.2f} / {cs['max_ms']:.2f} / {cs1} |")
+            f"| {c['p999_ms']:.2f} / {c['max_ms']:.2f} / {c1['max_ms']:.2f} "
+            f"| {cs['p999_ms']:.2f} / {cs['max_ms']:.2f} / {cs1['max_ms']:.2f} |")
 
 
 def opt_ms(v: float | None) -> str:
@@ -73,25 +66,23 @@ def opt_ms(v: float | None) -> str:
 
 def misses(cond: str, d: dict) -> list[str]:
     """One line per itemised miss of the daemon's report (its `misses` block)."""
-    m = d.get("misses", {"recorded": [], "unrecorded": 0})
+    m = d["misses"]
     lines = []
     for r in m["recorded"]:
-        # Reports before the fields were renamed call the tick "compute".
-        tick = r.get("tick_ms", r.get("compute_ms"))
-        cpu = r.get("tick_cpu_ms", r.get("compute_cpu_ms"))
         lines.append(f"- {cond}, frame {r['seq']}: {r['latency_ms']:.2f} ms after capture; wake "
-                     f"{r['wake_ms']:.2f} ms, tick {tick:.2f} ms of which {cpu:.2f} ms on the "
+                     f"{r['wake_ms']:.2f} ms, tick {r['tick_ms']:.2f} ms of which "
+                     f"{r['tick_cpu_ms']:.2f} ms on the "
                      f"CPU and {r['off_cpu_ms']:.2f} ms off it ({r['voluntary_switches']} "
                      f"voluntary / {r['involuntary_switches']} involuntary switches); CPU stolen "
-                     f"since the previous tick {opt_ms(r.get('steal_ms'))}")
+                     f"since the previous tick {opt_ms(r['steal_ms'])}")
     if m["unrecorded"]:
         lines.append(f"- {cond}: {m['unrecorded']} more misses, counted but not itemised")
-    f = d.get("faulting_ticks", {"recorded": [], "unrecorded": 0})
+    f = d["faulting_ticks"]
     lines += [f"- {cond}, page faults on tick {r['tick']} (frame {r['seq']}): {r['minor']} minor, "
               f"{r['major']} major" for r in f["recorded"]]
     if f["unrecorded"]:
         lines.append(f"- {cond}: {f['unrecorded']} more faulting ticks, not itemised")
-    if d.get("connect_page_faults"):
+    if d["connect_page_faults"]:
         lines.append(f"- {cond}: {d['connect_page_faults']} page faults connecting to the robot "
                      "at a task start (outside ticks)")
     return lines
@@ -110,8 +101,8 @@ def main(out: str, minutes: float, conditions: list[str]) -> None:
         d = json.load(open(f"{out}/{cond}.daemon.json"))
         c = cyclictest(f"{out}/{cond}.cyclictest.txt")
         cs = cyclictest(f"{out}/{cond}.cyclictest-sim.txt")
-        c1 = every_ms_max(f"{out}/{cond}.cyclictest-1ms.txt")
-        cs1 = every_ms_max(f"{out}/{cond}.cyclictest-sim-1ms.txt")
+        c1 = cyclictest(f"{out}/{cond}.cyclictest-1ms.txt")
+        cs1 = cyclictest(f"{out}/{cond}.cyclictest-sim-1ms.txt")
         rows.append(row(cond, d, c, cs, c1, cs1, minutes))
         missed.extend(misses(cond, d))
         xs, ns = zip(*d["latency_histogram"])

@@ -263,8 +263,8 @@ impl Daemon {
                         self.telemetry.push(Event::PublishFailed { error });
                     }
                     let after = rt::thread_usage();
-                    self.connect_faults += (after.faults_minor + after.faults_major)
-                        - (before.faults_minor + before.faults_major);
+                    let (minor, major) = after.faults_since(&before);
+                    self.connect_faults += minor + major;
                     self.heartbeat();
                 }
                 Err(reason) => {
@@ -311,8 +311,7 @@ impl Daemon {
                 };
                 self.tick(frame, &start);
                 let after = rt::thread_usage();
-                let minor = after.faults_minor - start.thread.faults_minor;
-                let major = after.faults_major - start.thread.faults_major;
+                let (minor, major) = after.faults_since(&start.thread);
                 if minor + major > 0 {
                     self.tick_faults.0 += minor;
                     self.tick_faults.1 += major;
@@ -573,8 +572,8 @@ impl Daemon {
             wake_ms: s.wake.summary(),
             latency_histogram: s.obs_to_cmd.buckets_ms(),
             tick_memory: self.tick_memory(),
-            misses: self.misses.report(),
-            faulting_ticks: self.faulting_ticks.report(),
+            misses: self.misses.report(|m| MissReport::from(m)),
+            faulting_ticks: self.faulting_ticks.report(|f| *f),
             connect_page_faults: self.connect_faults,
         }
     }

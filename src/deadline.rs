@@ -301,10 +301,10 @@ impl<T: Copy, const N: usize> FixedLog<T, N> {
         }
     }
 
-    /// For the report, each entry converted to its report form (allocates: shutdown only).
-    pub fn report<R: for<'a> From<&'a T>>(&self) -> LogReport<R> {
+    /// For the report, each entry converted by `form` (allocates: shutdown only).
+    pub fn report<R>(&self, form: impl Fn(&T) -> R) -> LogReport<R> {
         LogReport {
-            recorded: self.recorded[..self.len].iter().map(R::from).collect(),
+            recorded: self.recorded[..self.len].iter().map(form).collect(),
             unrecorded: self.unrecorded,
         }
     }
@@ -322,12 +322,6 @@ pub struct FaultRecord {
     pub seq: u64,
     pub minor: u64,
     pub major: u64,
-}
-
-impl From<&FaultRecord> for FaultRecord {
-    fn from(f: &FaultRecord) -> Self {
-        *f
-    }
 }
 
 /// The first 16 faulting ticks of a run.
@@ -370,7 +364,7 @@ mod tests {
                 ..Default::default()
             });
         }
-        let r: LogReport<MissReport> = log.report();
+        let r = log.report(|m| MissReport::from(m));
         assert_eq!(r.recorded.len(), 64);
         assert_eq!((r.recorded[0].seq, r.unrecorded), (0, 5));
     }

@@ -146,6 +146,16 @@ pub struct ThreadUsage {
     pub involuntary_switches: u64,
 }
 
+impl ThreadUsage {
+    /// Minor and major page faults since `earlier`.
+    pub fn faults_since(&self, earlier: &ThreadUsage) -> (u64, u64) {
+        (
+            self.faults_minor - earlier.faults_minor,
+            self.faults_major - earlier.faults_major,
+        )
+    }
+}
+
 /// Samples [`ThreadUsage`] for the calling thread: two system calls, no allocation.
 pub fn thread_usage() -> ThreadUsage {
     // SAFETY: getrusage and clock_gettime write into the zeroed structs we pass.
