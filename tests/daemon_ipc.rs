@@ -248,8 +248,8 @@ fn daemon_answers_good_frames_and_rejects_bad_ones_across_processes() {
         assert_eq!(rejected[name], 1, "{name} not counted once: {rejected}");
     }
     assert!(report["latency_ms"]["p50"].as_f64().unwrap() > 0.0);
-    // Each faulting tick is itemised, and the items add up to the counts (this test's daemon
-    // runs without mlockall, so its first ticks may fault).
+    // Each faulting tick is itemised, and the items add up to the counts. (Run as root the
+    // daemon gets mlockall and usually no tick faults, and then this holds trivially.)
     let faulting = &report["faulting_ticks"];
     let mem = &report["tick_memory"];
     let items = faulting["recorded"]
