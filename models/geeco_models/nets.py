@@ -60,6 +60,32 @@ AUX_CENTRE = (1.40, 0.75, 0.2835)
 AUX_SCALE = 0.25
 
 
+# The LSTM state's channel blocks per variant, in the order states() concatenates them
+# ("target_minus_obs" is GEECO-R's psi_OBS(I_T) - psi_OBS(I_j); the others name their encoder's
+# output, or the tiled joints).
+STATE_BLOCKS = {
+    "geeco-f": ("obs", "dyn", "joints", "diff"),
+    "geeco-d": ("obs", "joints", "diff"),
+    "geeco-r": ("obs", "joints", "target_minus_obs"),
+    "e2evmc": ("obs", "joints"),
+}
+
+
+def _block_channels(block: str, enc_channels: int) -> int:
+    return N_JOINTS if block == "joints" else enc_channels
+
+
+def state_columns(variant: str, enc_channels: int) -> dict[str, torch.Tensor]:
+    """Each state block's columns in the flattened LSTM input. The state is [C, 2, 2] flattened
+    channel-major, so channel c holds columns 4c .. 4c + 3."""
+    cols, c0 = {}, 0
+    for b in STATE_BLOCKS[variant]:
+        n = _block_channels(b, enc_channels)
+        cols[b] = torch.arange(4 * c0, 4 * (c0 + n))
+        c0 += n
+    return cols
+
+
 @dataclass
 class NetConfig:
     variant: str = "geeco-f"
@@ -190,19 +216,14 @@ class GeecoNet(nn.Module):
             raise ValueError(f"unknown variant {cfg.variant!r}; one of {VARIANTS}")
         self.cfg = cfg
         v = cfg.variant
+        blocks = STATE_BLOCKS[v]
         self.enc_obs = Encoder(cfg.res, cfg.width)
-        ce = self.enc_obs.out_channels
-        if v == "geeco-f":
+        if "dyn" in blocks:
             self.enc_dyn = Encoder(cfg.res, cfg.width)
+        if "diff" in blocks:
             self.enc_diff = Encoder(cfg.res, cfg.width)
-            ch = 3 * ce + N_JOINTS
-        elif v == "geeco-d":
-            self.enc_diff = Encoder(cfg.res, cfg.width)
-            ch = 2 * ce + N_JOINTS
-        elif v == "geeco-r":
-            ch = 2 * ce + N_JOINTS
-        else:
-            ch = ce + N_JOINTS
+        self.enc_channels = self.enc_obs.out_channels
+        ch = sum(_block_channels(b, self.enc_channels) for b in blocks)
         self.state_channels = ch
         self.state_size = ch * 4
         self.per_frame = v in ("geeco-r", "e2evmc")
@@ -284,6 +305,38 @@ class GeecoNet(nn.Module):
     def zero_state(self, b, device=None):
         z = torch.zeros(b, self.cfg.hidden, device=device)
         return z, z.clone()
+
+
+def transfer_weights(src: dict, src_variant: str, dst: GeecoNet) -> tuple[dict, list[str]]:
+    """``dst``'s state dict with every weight that a ``src_variant`` network of the same size has
+    in common with it taken from ``src``: the same-named tensors of the same shape (encoders,
+    LSTM recurrence and bias, decoder, heads, aux frame) and the LSTM input columns of the state
+    blocks both variants share (e.g. GEECO-F -> GEECO-D keeps everything but psi_DYN and its
+    columns). Returns the state dict and the names of the tensors left as ``dst`` initialised
+    them (a block only ``dst`` has keeps its fresh input columns)."""
+    out = dst.state_dict()
+    fresh = []
+    ih = "cell.ih.weight"
+    for name, t in out.items():
+        if name == ih:
+            continue
+        if name in src and src[name].shape == t.shape:
+            out[name] = src[name].clone()
+        else:
+            fresh.append(name)
+    ce = dst.enc_channels
+    theirs, ours = state_columns(src_variant, ce), state_columns(dst.cfg.variant, ce)
+    w = out[ih].clone()
+    if src[ih].shape[0] != w.shape[0] or src[ih].shape[1] != sum(len(c) for c in theirs.values()):
+        raise ValueError(f"{ih}: {tuple(src[ih].shape)} is not a {src_variant} LSTM input of "
+                         f"{ce}-channel encoders and hidden {dst.cfg.hidden}")
+    for block, cols in ours.items():
+        if block in theirs:
+            w[:, cols] = src[ih][:, theirs[block]]
+        else:
+            fresh.append(f"{ih}[{block}]")
+    out[ih] = w
+    return out, fresh
 
 
 def build(cfg: NetConfig | dict | None = None, **kw) -> GeecoNet:

@@ -42,7 +42,7 @@ import numpy as np
 import torch
 
 from . import data as D
-from .nets import VARIANTS, NetConfig, build, count_params, loss_fn
+from .nets import VARIANTS, NetConfig, build, count_params, loss_fn, transfer_weights
 
 log = logging.getLogger("geeco_models.train")
 
@@ -150,8 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "stay float32); on CPUs with AMX (this one) a step is about 2x faster")
     p.add_argument("--init-from", default=None, metavar="CKPT",
                    help="start a fresh run from the weights of a checkpoint (.pt) or of an "
-                        "exported model (.onnx, e.g. a shipped one), same variant, res, width, "
-                        "hidden; the optimiser starts anew")
+                        "exported model (.onnx, e.g. a shipped one) of the same res, width, "
+                        "hidden; the optimiser starts anew. From another variant, the weights "
+                        "the two share (e.g. GEECO-F -> GEECO-D: all but psi_DYN)")
     p.add_argument("--keep-every", type=int, default=0,
                    help="also keep the weights every N steps as step_N.pt (for closed-loop "
                         "selection with hil_sim eval --split val); 0 = off")
@@ -198,13 +199,16 @@ class Dist:
             dist.destroy_process_group()
 
 
-STRUCTURE_KEYS = ("variant", "res", "width", "hidden", "k")
+SIZE_KEYS = ("res", "width", "hidden", "k")
+INIT_KEYS = ("init_from_step", "init_from_dataset", "init_from_variant", "init_fresh")
 AUX_KEYS = ("aux_centre", "aux_scale")
 
 
-def warm_start_weights(path: str, net_cfg: NetConfig) -> dict:
-    """{model: state_dict, step, dataset} of a checkpoint (.pt) or of a shipped export (.onnx,
-    rebuilt by export.load_onnx); refuses another network than ``net_cfg``."""
+def warm_start_weights(path: str, model) -> dict:
+    """{model: state_dict for ``model``, step, dataset, variant, fresh} from a checkpoint (.pt)
+    or a shipped export (.onnx, rebuilt by export.load_onnx). Refuses a network of another size
+    or aux frame. One of another variant gives the weights the two share
+    (nets.transfer_weights); ``fresh`` names what keeps this run's initialisation."""
     if path.endswith(".onnx"):
         from .export import load_onnx
 
@@ -220,13 +224,20 @@ def warm_start_weights(path: str, net_cfg: NetConfig) -> dict:
         theirs = ck.get("net") or {}
         init = {"model": ck["model"], "step": ck.get("step"),
                 "dataset": (ck.get("config") or {}).get("dataset")}
-    ours = net_cfg.to_dict()
+    ours = model.cfg.to_dict()
     # the aux frame to float32 precision: an .onnx stores it as float32
     same_aux = all(np.allclose(theirs.get(k, np.nan), ours[k], atol=1e-6) for k in AUX_KEYS)
-    if any(theirs.get(k) != ours[k] for k in STRUCTURE_KEYS) or not same_aux:
-        keys = STRUCTURE_KEYS + AUX_KEYS
+    if any(theirs.get(k) != ours[k] for k in SIZE_KEYS) or not same_aux:
+        keys = ("variant",) + SIZE_KEYS + AUX_KEYS
         raise SystemExit(f"--init-from {path}: its network {({k: theirs.get(k) for k in keys})} "
                          f"differs from this run's {({k: ours[k] for k in keys})}")
+    init["variant"], init["fresh"] = theirs.get("variant"), []
+    if init["variant"] != ours["variant"]:
+        try:
+            init["model"], init["fresh"] = transfer_weights(init["model"], init["variant"], model)
+        except (KeyError, ValueError) as e:
+            raise SystemExit(f"--init-from {path}: its {init['variant']} weights do not carry "
+                             f"over to {ours['variant']}: {e}") from e
     return init
 
 
@@ -383,7 +394,7 @@ def main(argv=None):
             history.append({**{k: old.get(k) for k in SCHEDULE_KEYS}, "until_step": ck["step"]})
         if history:
             run_cfg["earlier_schedules"] = history
-        for k in ("init_from_step", "init_from_dataset"):  # the warm start stays on record
+        for k in INIT_KEYS:  # the warm start stays on record
             if k in old:
                 run_cfg[k] = old[k]
     if dist_.main:
@@ -416,10 +427,15 @@ def main(argv=None):
                 torch.set_rng_state(st["torch_rng"])
         log.info("resumed at step %d (best val %.4f)", step, best)
     if args.init_from and not resume:
-        init = warm_start_weights(args.init_from, net_cfg)
+        init = warm_start_weights(args.init_from, model)
         model.load_state_dict(init["model"])
         run_cfg["init_from_step"] = init["step"]
         run_cfg["init_from_dataset"] = init["dataset"]
+        if init["variant"] != args.variant:
+            run_cfg["init_from_variant"] = init["variant"]
+            run_cfg["init_fresh"] = init["fresh"]
+            log.info("from a %s network; freshly initialised: %s", init["variant"],
+                     ", ".join(init["fresh"]) or "nothing")
         if dist_.main:
             _write_json(cfg_path, run_cfg)
         log.info("initialised from %s (step %s)", args.init_from, init["step"])

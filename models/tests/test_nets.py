@@ -2,7 +2,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from geeco_models.nets import VARIANTS, Encoder, build, count_params, encoder_plan, loss_fn, tf_same_pads
+from geeco_models.nets import (VARIANTS, Encoder, build, count_params, encoder_plan, loss_fn,
+                               state_columns, tf_same_pads, transfer_weights)
 
 
 @pytest.mark.parametrize("res,layers", [(16, 4), (32, 5), (64, 6), (128, 7), (256, 8)])
@@ -124,3 +125,34 @@ def test_loss_terms():
     tgt["mask"] = torch.tensor([[1.0], [0.0]])
     lm, _ = loss_fn(out, tgt, 1.0)
     assert torch.isclose(lm, 1.0 + ce + 4.0)
+
+
+@pytest.mark.parametrize("dst_variant", ["geeco-d", "geeco-r", "e2evmc"])
+def test_transfer_from_geeco_f_keeps_the_shared_weights(dst_variant):
+    torch.manual_seed(0)
+    src = build(variant="geeco-f", res=16, width=1 / 8, hidden=16).eval()
+    dst = build(variant=dst_variant, res=16, width=1 / 8, hidden=16).eval()
+    sd, fresh = transfer_weights(src.state_dict(), "geeco-f", dst)
+    dst.load_state_dict(sd)
+    for name in ("enc_obs.layers.0.conv.weight", "cell.hh.weight", "cell.ih.bias", "fc.weight",
+                 "head_dee.weight", "head_grip.bias"):
+        assert torch.equal(sd[name], src.state_dict()[name]), name
+    expected_fresh = {"geeco-d": [], "geeco-r": ["cell.ih.weight[target_minus_obs]"],
+                      "e2evmc": []}[dst_variant]
+    assert fresh == expected_fresh
+    if dst_variant == "geeco-d":
+        # The LSTM input of D on a window equals F's on the same window with psi_DYN's block
+        # zeroed: every shared column went to the right place.
+        inp = inputs(src, 2, 1)
+        with torch.no_grad():
+            s_f = src.states(inp)[:, :, 0]
+            s_d = dst.states({k: inp[k] for k in ("obs", "diff", "joints")})[:, :, 0]
+            s_f[..., state_columns("geeco-f", src.enc_channels)["dyn"]] = 0
+            assert torch.allclose(dst.cell.project(s_d), src.cell.project(s_f), atol=1e-5)
+
+
+def test_transfer_refuses_an_lstm_input_of_another_size():
+    src = build(variant="geeco-f", res=16, width=1 / 8, hidden=16)
+    dst = build(variant="geeco-d", res=16, width=1 / 4, hidden=16)
+    with pytest.raises(ValueError, match="cell.ih.weight"):
+        transfer_weights(src.state_dict(), "geeco-f", dst)

@@ -113,6 +113,20 @@ def test_init_from_starts_from_those_weights(dataset_dir, tmp_path):
         assert torch.equal(w0[k], w1[k]), k
 
 
+def test_init_from_another_variant_takes_the_shared_weights(dataset_dir, tmp_path):
+    base, warm = tmp_path / "base_f", tmp_path / "warm_d"
+    run(dataset_dir, base, 2)
+    run(dataset_dir, warm, 0, "--variant", "geeco-d", "--init-from", str(base / "best.pt"))
+    w_f = torch.load(base / "best.pt", weights_only=False)["model"]
+    w_d = torch.load(warm / "last.pt", weights_only=False)["model"]
+    assert not any(k.startswith("enc_dyn.") for k in w_d)
+    for k in ("enc_obs.layers.0.conv.weight", "enc_diff.layers.0.conv.weight", "cell.hh.weight"):
+        assert torch.equal(w_f[k], w_d[k]), k
+    cfg = json.load(open(warm / "config.json"))
+    assert cfg["variant"] == "geeco-d" and cfg["init_from_variant"] == "geeco-f"
+    assert cfg["init_fresh"] == []
+
+
 def test_init_from_onnx_starts_from_the_exported_weights(dataset_dir, tmp_path):
     from geeco_models.export import main as export_main
 
