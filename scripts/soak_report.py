@@ -88,6 +88,21 @@ def misses(cond: str, d: dict) -> list[str]:
     return lines
 
 
+def host() -> str:
+    """The CPU the soak ran on (this script runs at the soak's end, on its machine): figures of
+    one host do not carry over to another. A VM's model name can be as short as "AMD EPYC", so
+    the family and model numbers go with it."""
+    info = {}
+    n = 0
+    for ln in open("/proc/cpuinfo"):
+        k, _, v = ln.partition(":")
+        k = k.strip()
+        n += k == "processor"
+        info.setdefault(k, v.strip())
+    return (f"{n} x {info.get('model name', 'unknown CPU')} "
+            f"(family {info.get('cpu family', '?')}, model {info.get('model', '?')})")
+
+
 def main(out: str, minutes: float, conditions: list[str]) -> None:
     rows = ["| condition | ticks | misses | misses / h | latency p50 / p99 / p99.9 / max (ms) "
             "| release jitter p99.9 / max (ms) | wake p99.9 / max (ms) | tick memory "
@@ -124,9 +139,9 @@ def main(out: str, minutes: float, conditions: list[str]) -> None:
     axes[0][0].set_ylabel("count (log scale)")
     handles, labels = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncols=2, frameon=False)
-    fig.suptitle(f"Soak, {minutes:g} min per condition, 25 Hz")
+    fig.suptitle(f"Soak, {minutes:g} min per condition, 25 Hz, {host()}")
     fig.savefig(f"{out}/soak_latency.png")
-    text = f"{minutes:g} min per condition\n\n" + "\n".join(rows) + "\n"
+    text = f"{minutes:g} min per condition on {host()}\n\n" + "\n".join(rows) + "\n"
     text += ("\nMissed and faulting ticks:\n\n" + ("\n".join(missed) if missed else "none")
              + "\n")
     open(f"{out}/soak.md", "w").write(text)

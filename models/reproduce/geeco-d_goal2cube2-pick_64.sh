@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# Reproduces the GEECO-D pick-and-place row (64 px) from nothing: the GEECO-F pick-and-place
+# model's whole chain first (geeco-f_goal2cube2-pick_64.sh, which records the data this stage
+# uses too), then one GEECO-D run warm-started from that model's shared weights (all but psi_DYN
+# and its LSTM input columns; models/README.md, "Warm start across variants"), closed-loop
+# selection on the validation split, and the held-out table. Re-run it to continue after a stop.
+source "$(dirname "${BASH_SOURCE[0]}")/common.sh"
+MODEL=geeco-d_goal2cube2-pick_64
+BASE="$RUNS/geeco-f_goal2cube2-pick_64.onnx"
+bash "$(dirname "${BASH_SOURCE[0]}")/geeco-f_goal2cube2-pick_64.sh"
+
+# GEECO-D on the 3000-episode noisy recording, from GEECO-F's weights, lr decayed.
+train d-pick-64-from-f --data data/goal2cube2-pick-64-dart3k \
+    --variant geeco-d --res 64 --lambda 1 --threads 1 --amp bf16 \
+    --steps 20000 --lr 1e-4 --lr-decay-from 10000 --lr-final 1e-5 \
+    --init-from "$BASE" --keep-every 5000 --val-every 2500
+select_model d-pick-64-from-f goal2cube2-pick "$RUNS/$MODEL.onnx" \
+    step_10000.pt step_15000.pt best.pt last.pt
+
+evaluate "$RUNS/$MODEL.onnx" goal2cube2-pick "$RUNS/eval_$MODEL.json"
+card "$RUNS/$MODEL.onnx" "$RUNS/d-pick-64-from-f" "$RUNS/eval_$MODEL.json"
+stage "done: $RUNS/$MODEL.onnx, table in $RUNS/eval_$MODEL.json"
