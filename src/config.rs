@@ -32,6 +32,10 @@ pub struct LoopConfig {
     pub max_frame_age_ms: f64,
     /// Sleep between checks for a new frame, us. Bounds the added latency.
     pub poll_us: u64,
+    /// Check for the next frame without sleeping from this long before it is due (the last
+    /// frame's capture + period) until this long after, so its pick-up is not delayed by up to
+    /// `poll_us` (`release.rs`); costs up to twice this much CPU per period. 0 = off, us.
+    pub spin_us: u64,
     /// Interval of the controller's status heartbeat, ms.
     pub heartbeat_ms: f64,
     /// Frames that come faster than one per this much capture time, on average, are refused
@@ -49,6 +53,7 @@ impl Default for LoopConfig {
             overrun: OverrunPolicy::Hold,
             max_frame_age_ms: 40.0,
             poll_us: 100,
+            spin_us: 0,
             heartbeat_ms: 200.0,
             min_frame_interval_ms: 0.0,
         }
@@ -235,6 +240,16 @@ impl Config {
                     "must be in 1..={} (a quarter period), got {}",
                     (l.period_ms * 250.0) as u64,
                     l.poll_us
+                ),
+            ));
+        }
+        if l.spin_us as f64 > l.period_ms * 1000.0 / 4.0 {
+            return Err(bad(
+                "loop.spin_us",
+                format!(
+                    "must be in 0..={} (a quarter period; 0 = off), got {}",
+                    (l.period_ms * 250.0) as u64,
+                    l.spin_us
                 ),
             ));
         }

@@ -3,12 +3,12 @@
 //!
 //! Setup happens in [`Daemon::new`] (load the model, build the plan and buffers, open ports,
 //! lock memory, raise priority); [`Daemon::run`] is the loop. The loop is released by frame
-//! arrival (see `deadline.rs` for why): it polls the bus every `loop.poll_us`, takes every
-//! queued frame into the window, and acts on the newest one. Each frame's deadline is its
+//! arrival (see `deadline.rs` for why): it checks the bus every `loop.poll_us`, and without
+//! sleeping in a window around the next frame's due time (`release.rs`), takes every queued
+//! frame into the window, and acts on the newest one. Each frame's deadline is its
 //! capture time plus `loop.deadline_ms`.
 
 use std::path::PathBuf;
-use std::time::Duration;
 
 use serde::Serialize;
 
@@ -22,6 +22,7 @@ use crate::deadline::{
 use crate::ipc::{Bus, ControllerPorts, IpcError, ServiceNames};
 use crate::msg::{cmd_flags, controller_state, episode_state, Rejection};
 use crate::policy::{ModelError, ModelMeta, Policy, PolicyOutput};
+use crate::release::ReleaseClock;
 use crate::rt::{self, Granted, StealClock, ThreadUsage};
 use crate::telemetry::{spawn_logger, Event, Telemetry};
 use crate::tick_memory::{self, PoolError, TickMemory};
@@ -139,6 +140,8 @@ pub struct Daemon {
     counters: Counters,
     state: u32,
     last_frame: Option<FrameInfo>,
+    /// When to check the bus for the next frame.
+    release: ReleaseClock,
     /// The last command published in this task: what `hold` repeats and `safe-stop` keeps the
     /// gripper of.
     last_sent: Option<PolicyOutput>,
@@ -218,6 +221,11 @@ impl Daemon {
             steal: usize::try_from(granted.cpu).ok().and_then(StealClock::open),
             steal_at_last_tick_ns: None,
             miss_awaiting_steal: None,
+            release: ReleaseClock::new(
+                cfg.control.poll_us,
+                cfg.period_ns(),
+                cfg.control.spin_us,
+            ),
             connect_faults: 0,
             system_allocations_at_start: 0,
             cfg,
@@ -226,12 +234,11 @@ impl Daemon {
 
     /// Runs until SIGINT / SIGTERM, then stops the arm and writes the report.
     pub fn run(mut self) -> Result<LatencyReport, DaemonError> {
-        let poll = Duration::from_micros(self.cfg.control.poll_us);
         tick_memory::touch_stack(TICK_STACK_BYTES);
         self.system_allocations_at_start = tick_memory::system_allocations();
         tick_memory::enter_tick();
         self.heartbeat();
-        while self.bus.wait(poll) {
+        while self.bus.wait(self.release.wait(mono_ns())) {
             self.poll_once();
         }
         tick_memory::leave_tick();
@@ -304,6 +311,7 @@ impl Daemon {
         }
         match newest {
             Some(frame) => {
+                self.release.frame_taken(frame.capture_ns);
                 let start = TickStart {
                     seq: frame.seq,
                     wall_ns: mono_ns(),

@@ -8,7 +8,8 @@
 //!   (`hil_sim`) depends on this layer only: `geeco = { default-features = false }`.
 //! * **The controller** (feature `runtime`, on by default): `controller` (the tick without I/O:
 //!   `buffer`, `dynimg`, `policy`), `engine` (how tract prepares a model), `daemon` (setup, the
-//!   frame-driven loop, report), `config`, `rt`, `telemetry`.
+//!   frame-driven loop, report), `release` (when the loop checks for a frame), `config`,
+//!   `rt`, `telemetry`.
 //!
 //! Data flow of one tick: `ipc` (frame in) -> `controller` -> `ipc` (command out), timed by
 //! `deadline`, reported through `telemetry`. See `ARCHITECTURE.md`.
@@ -33,6 +34,8 @@ pub mod dynimg;
 pub mod engine;
 #[cfg(feature = "runtime")]
 pub mod policy;
+#[cfg(feature = "runtime")]
+pub mod release;
 #[cfg(feature = "runtime")]
 pub mod rt;
 #[cfg(feature = "runtime")]

@@ -24,6 +24,7 @@ const BAD: &[(&str, &[&str])] = &[
         &["telemetry.report", "no_such_folder", "does not exist"],
     ),
     ("bad_heartbeat.toml", &["loop.heartbeat_ms", "[10, 1000]"]),
+    ("bad_spin.toml", &["loop.spin_us", "0..=10000", "20000"]),
     (
         "bad_frame_interval.toml",
         &["loop.min_frame_interval_ms", "loop.period_ms = 40"],

@@ -579,3 +579,41 @@ fn a_frame_flood_is_refused_frame_by_frame() {
     drop(daemon);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// With `spin_us` the loop stops sleeping around the time the next frame is due; a frame on
+/// time, one late past that window and one early before it are each answered, once.
+#[test]
+fn frames_on_late_and_early_against_the_spin_window_are_each_answered() {
+    let prefix = format!("geeco-test-{}-spin", std::process::id());
+    let dir = workdir("spin");
+    let bus = Bus::new(&format!("robot-spin-{}", std::process::id())).unwrap();
+    let mut ports = bus.robot_ports(&ServiceNames::new(&prefix)).unwrap();
+    let loop_cfg = "period_ms = 40.0\ndeadline_ms = 40.0\nmax_frame_age_ms = 1000.0\n\
+                    poll_us = 100\nspin_us = 2000\n";
+    let daemon = start_daemon(&dir, &prefix, loop_cfg);
+    wait_state(&ports, controller_state::IDLE, &daemon);
+    send_task(&mut ports);
+    wait_state(&ports, controller_state::RUNNING, &daemon);
+    // Gaps before each frame: the first sets the due time; then on time, late by 25 ms (past
+    // the 2 ms window), early by 30 ms (before it), and on time again.
+    let gaps_ms = [0u64, 40, 65, 10, 40];
+    let mut next = Instant::now();
+    for (step, gap) in gaps_ms.iter().enumerate() {
+        next += Duration::from_millis(*gap);
+        std::thread::sleep(next.saturating_duration_since(Instant::now()));
+        let seq = ports
+            .observations
+            .publish_with(|o| fill_frame(o, step as u32))
+            .unwrap();
+        let cmd = next_command(&ports, Duration::from_secs(20)).unwrap_or_else(|| {
+            panic!("no command for frame {seq} (gap {gap} ms); log:\n{}", daemon.log_text())
+        });
+        assert_eq!(cmd.answers_seq, seq);
+        next = Instant::now().max(next);
+    }
+    let report = daemon.terminate_and_read_report(&dir);
+    assert_eq!(report["ticks"], gaps_ms.len() as u64, "{report:#}");
+    assert_eq!(report["config"]["loop"]["spin_us"], 2000, "{report:#}");
+    drop(daemon);
+    let _ = std::fs::remove_dir_all(&dir);
+}
