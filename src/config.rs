@@ -233,25 +233,18 @@ impl Config {
                 format!("must be in [1, 1000] ms, got {}", l.max_frame_age_ms),
             ));
         }
-        if l.poll_us == 0 || l.poll_us as f64 > l.period_ms * 1000.0 / 4.0 {
-            return Err(bad(
-                "loop.poll_us",
-                format!(
-                    "must be in 1..={} (a quarter period), got {}",
-                    (l.period_ms * 250.0) as u64,
-                    l.poll_us
-                ),
-            ));
-        }
-        if l.spin_us as f64 > l.period_ms * 1000.0 / 4.0 {
-            return Err(bad(
-                "loop.spin_us",
-                format!(
-                    "must be in 0..={} (a quarter period; 0 = off), got {}",
-                    (l.period_ms * 250.0) as u64,
-                    l.spin_us
-                ),
-            ));
+        // Both bound a wait inside one period: at most a quarter of it.
+        let quarter_us = (l.period_ms * 250.0) as u64;
+        for (key, value, min, note) in [
+            ("loop.poll_us", l.poll_us, 1, "a quarter period"),
+            ("loop.spin_us", l.spin_us, 0, "a quarter period; 0 = off"),
+        ] {
+            if !(min..=quarter_us).contains(&value) {
+                return Err(bad(
+                    key,
+                    format!("must be in {min}..={quarter_us} ({note}), got {value}"),
+                ));
+            }
         }
         // The robot gives up on a controller silent for 3 s by default (hil_sim serve).
         if !(10.0..=1000.0).contains(&l.heartbeat_ms) {
