@@ -5,7 +5,8 @@
 The training curve reads the run's ``metrics.jsonl`` (one JSON record per logged step, plus a
 ``val`` record at each validation): training loss per logged step, its running median to read
 the trend through the noise of small batches, and the validation action loss at each
-validation, against the gradient step; the learning rate on a second axis.
+validation, against the gradient step; the learning rate on a second axis. The DAgger curve
+(``dagger_curve``, drawn by ``models/scripts/dagger.py``) is validation success against iteration.
 """
 
 from __future__ import annotations
@@ -82,6 +83,33 @@ def training_curve(run: str, out: str, title: str | None = None) -> str:
     # Below the axes, so no label ever covers a curve.
     fig.legend(handles, labels, loc="outside lower center", ncols=2, fontsize=8, frameon=False)
     ax.set_title(title or os.path.basename(os.path.abspath(run)))
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
+def dagger_curve(records: list[dict], metrics: tuple[str, ...], out: str, title: str) -> str:
+    """Validation success against DAgger iteration (``models/scripts/dagger.py``'s records):
+    per metric, the policy kept after each iteration as a line and each iteration's fine-tune as
+    an open marker (iteration 0 is the starting model); returns ``out``."""
+    its = [r["iteration"] for r in records]
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=100, layout="constrained")
+    for metric, colour in zip(metrics, ("#d94801", "#08519c", "#41ab5d")):
+        ax.plot(its, [100 * r["kept"][metric] for r in records], "o-", color=colour, lw=1.8,
+                label=f"{metric}, kept policy")
+        ax.plot(its[1:], [100 * r["candidate"][metric] for r in records[1:]], "s", color=colour,
+                mfc="none", ms=8, label=f"{metric}, that iteration's fine-tune")
+    ax.set_xticks(its, [str(i) if r["beta"] is None else f"{i}\nbeta {r['beta']:g}"
+                        for i, r in zip(its, records)])
+    ax.set_xlabel("DAgger iteration (0: the starting model)")
+    ax.set_ylabel("validation success (%)")
+    ax.set_ylim(0, 100)
+    ax.margins(x=0.08)
+    ax.grid(True, alpha=0.3)
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=2, fontsize=8, frameon=False)
+    ax.set_title(title)
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     fig.savefig(out)
     plt.close(fig)

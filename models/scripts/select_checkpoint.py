@@ -53,8 +53,14 @@ def candidates(run: str, names: list[str] | None) -> list[tuple[str, str]]:
     return out
 
 
-def score(report: dict, skill: str) -> tuple:
-    return tuple(report["metrics"][m]["rate"] for m in ORDER[skill])
+def skill_of(scenario: str) -> str:
+    return "push" if scenario.endswith("push") else "pick"
+
+
+def rank(rates: dict, skill: str) -> tuple:
+    """Selection key of the rates ``{metric: rate}``: place, then pick, then reach (pushing:
+    push, then reach)."""
+    return tuple(rates[m] for m in ORDER[skill])
 
 
 def main() -> None:
@@ -67,7 +73,7 @@ def main() -> None:
     p.add_argument("--out", required=True, help="where the selected ONNX goes")
     p.add_argument("--candidates", nargs="*", help="checkpoint files (default: all kept ones)")
     a = p.parse_args()
-    skill = "push" if a.scenario.endswith("push") else "pick"
+    skill = skill_of(a.scenario)
     a.run, a.out = os.path.abspath(a.run), os.path.abspath(a.out)  # the export runs in models/
     hil_sim = os.path.join(ROOT, "target", "release", "hil_sim")
     if not os.path.exists(hil_sim):
@@ -100,14 +106,13 @@ def main() -> None:
         r = json.load(open(report))
         if not r.get("complete"):
             sys.exit(f"select_checkpoint: the evaluation of {ck} did not complete: {r.get('failure')}")
-        s = score(r, skill)
+        rates = {m: r["metrics"][m]["rate"] for m in ORDER[skill]}
         step = int(r["model"].get("train_steps", -1))
-        results.append({"checkpoint": ck, "step": step, "onnx": onnx, "report": report,
-                        **{m: r["metrics"][m]["rate"] for m in ORDER[skill]}})
+        results.append({"checkpoint": ck, "step": step, "onnx": onnx, "report": report, **rates})
         print(f"{name:>12} (step {step:>6}): " + ", ".join(
-            f"{m} {100 * v:5.1f} %" for m, v in zip(ORDER[skill], s)), flush=True)
+            f"{m} {100 * v:5.1f} %" for m, v in rates.items()), flush=True)
     # best score; among equals the later step (more training, same validation success)
-    best = max(results, key=lambda x: (tuple(x[m] for m in ORDER[skill]), x["step"]))
+    best = max(results, key=lambda x: (rank(x, skill), x["step"]))
     shutil.copyfile(best["onnx"], a.out)
     sel = {"scenario": a.scenario, "split": "val", "trials": a.trials, "seed": a.seed,
            "order": list(ORDER[skill]), "candidates": results, "selected": best}
