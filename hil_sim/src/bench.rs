@@ -72,6 +72,7 @@ pub fn recorder_throughput(
         steps: crate::episode::RECORD_STEPS,
         seed: 1,
         noise: ActionNoise::NONE,
+        backdrop: None,
         out: out.clone(),
         progress: false,
     };

@@ -15,6 +15,7 @@ use sha2::{Digest, Sha256};
 use crate::control::Action;
 use crate::layout::TaskSpec;
 use crate::noise::ActionNoise;
+use crate::scenario::Backdrop;
 use crate::sim::Truth;
 
 pub const FORMAT: &str = "geeco-demos";
@@ -162,6 +163,10 @@ pub struct Meta {
     /// `hil_sim collect`) rather than from the expert; absent for expert demonstrations.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub on_policy: Option<OnPolicy>,
+    /// What was behind the table when it differs from the scenario's own (a randomised
+    /// recording); absent otherwise, as in every dataset recorded before it existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub backdrop: Option<Backdrop>,
     pub episodes: Vec<EpisodeEntry>,
 }
 
@@ -189,18 +194,24 @@ impl Meta {
             seed,
             noise,
             on_policy: None,
+            backdrop: None,
             episodes: Vec::new(),
         }
     }
 
-    /// "scenario S, R px, T steps, seed X, noise N": what must match to resume into a folder.
+    /// "scenario S, R px, T steps, seed X, noise N[, source][, backdrop]": what must match to
+    /// resume into a folder.
     pub fn identity(&self) -> String {
         let source = match &self.on_policy {
             None => String::new(),
             Some(p) => format!(", on-policy model {} beta {}", p.model_sha256, p.beta),
         };
+        let backdrop = match self.backdrop {
+            None => String::new(),
+            Some(b) => format!(", backdrop {}", b.name()),
+        };
         format!(
-            "scenario {}, {} px, {} steps, seed {}, noise sigma {} rate {} contact sigma {}{source}",
+            "scenario {}, {} px, {} steps, seed {}, noise sigma {} rate {} contact sigma {}{source}{backdrop}",
             self.scenario,
             self.res,
             self.steps,

@@ -20,7 +20,7 @@ use hil_sim::metrics::{Report, Tally};
 use hil_sim::noise::ActionNoise;
 use hil_sim::output::{write_json, write_png};
 use hil_sim::recorder::{record, RecordConfig};
-use hil_sim::scenario::{parse_scenario, Scenario};
+use hil_sim::scenario::{parse_scenario, Backdrop, Scenario};
 use hil_sim::server::{random_specs, serve, Mode, ServeConfig};
 use hil_sim::sim::{Sim, SimError};
 
@@ -87,6 +87,11 @@ enum Command {
         /// 0 = none.
         #[arg(long, default_value_t = 0.0)]
         contact_noise: f64,
+        /// Record with another backdrop than the scenario's: `random-stripes` puts a striped
+        /// back wall behind the table, each stripe a random colour per episode (domain
+        /// randomisation; the layouts, tasks and labels are those of the scenario's own).
+        #[arg(long, value_enum)]
+        backdrop: Option<Backdrop>,
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
@@ -105,6 +110,9 @@ enum Command {
         /// Let the expert run this many steps first.
         #[arg(long, default_value_t = 0)]
         steps: u32,
+        /// Another backdrop than the scenario's, as `record --backdrop`.
+        #[arg(long, value_enum)]
+        backdrop: Option<Backdrop>,
         #[arg(long)]
         out: PathBuf,
     },
@@ -228,8 +236,18 @@ fn run_expert_cmd(
     Ok(())
 }
 
-fn run_snapshot(scenario: Scenario, seed: u64, res: usize, steps: u32, out: PathBuf) -> Result<()> {
-    let mut sim = Sim::new(scenario)?;
+fn run_snapshot(
+    scenario: Scenario,
+    seed: u64,
+    res: usize,
+    steps: u32,
+    backdrop: Option<Backdrop>,
+    out: PathBuf,
+) -> Result<()> {
+    let mut sim = match backdrop {
+        Some(b) => Sim::with_backdrop(scenario, b)?,
+        None => Sim::new(scenario)?,
+    };
     sim.reset(&EpisodeSpec::from_seed(scenario, seed));
     let mut expert = Expert::new(sim.kit());
     for _ in 0..steps {
@@ -309,6 +327,7 @@ fn run(cli: Cli) -> Result<bool> {
             noise,
             noise_rate,
             contact_noise,
+            backdrop,
             quiet,
         } => {
             let cfg = RecordConfig {
@@ -318,6 +337,7 @@ fn run(cli: Cli) -> Result<bool> {
                 steps,
                 seed,
                 noise: ActionNoise::new(noise, noise_rate)?.with_contact(contact_noise)?,
+                backdrop,
                 out,
                 progress: !quiet,
             };
@@ -339,8 +359,9 @@ fn run(cli: Cli) -> Result<bool> {
             seed,
             res,
             steps,
+            backdrop,
             out,
-        } => run_snapshot(scenario, seed, res, steps, out)?,
+        } => run_snapshot(scenario, seed, res, steps, backdrop, out)?,
         Command::Bench {
             scenario,
             frames,

@@ -27,7 +27,7 @@ use crate::layout::{EpisodeSpec, TaskSpec};
 use crate::metrics::EpisodeResult;
 use crate::noise::ActionNoise;
 use crate::rng::derive_seed;
-use crate::scenario::{kit, Scenario};
+use crate::scenario::{kit, Backdrop, Scenario};
 use crate::sim::{Sim, SimError};
 
 /// Why a recording stopped: the scene or renderer, or the dataset folder.
@@ -54,6 +54,8 @@ pub struct RecordConfig {
     pub seed: u64,
     /// Perturbation of the executed commands (labels stay clean).
     pub noise: ActionNoise,
+    /// Another backdrop than the scenario's own (domain randomisation); `None`: the scenario's.
+    pub backdrop: Option<Backdrop>,
     pub out: PathBuf,
     /// Draw a progress bar on stderr (when it is a terminal).
     pub progress: bool,
@@ -185,7 +187,10 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordSummary> {
     let start = Instant::now();
     std::fs::create_dir_all(cfg.out.join(EPISODE_DIR))
         .map_err(io_err(&cfg.out.join(EPISODE_DIR)))?;
-    let fresh = Meta::new(cfg.scenario.name(), cfg.res, cfg.steps, cfg.seed, cfg.noise);
+    let fresh = Meta {
+        backdrop: cfg.backdrop,
+        ..Meta::new(cfg.scenario.name(), cfg.res, cfg.steps, cfg.seed, cfg.noise)
+    };
     let mut meta = Meta::resume_or(&cfg.out, fresh)?;
     let mut summary = RecordSummary::default();
 
@@ -223,7 +228,8 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordSummary> {
         .count() as u64;
     bar.set_position(summary.kept);
 
-    let mut sim = Sim::new(cfg.scenario)?;
+    let backdrop = cfg.backdrop.unwrap_or(kit(cfg.scenario).backdrop);
+    let mut sim = Sim::with_backdrop(cfg.scenario, backdrop)?;
     let mut cam = Camera::new(&sim, cfg.res)?;
     for index in (0..cfg.episodes).filter(|i| !present.contains_key(i)) {
         let slot = DatasetSlot::of(cfg.scenario, index);

@@ -12,6 +12,47 @@ pub enum Skill {
     Push,
 }
 
+/// What the camera sees behind the table.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum Backdrop {
+    /// The papered back wall.
+    #[default]
+    Wall,
+    /// Stripes whose hues slide along the back wall every step (BG:Prisma, a test scene).
+    Prisma,
+    /// The same stripes, each a random colour drawn per episode and held still: domain
+    /// randomisation for recordings (`hil_sim record --backdrop random-stripes`); no scenario
+    /// has it.
+    RandomStripes,
+}
+
+impl Backdrop {
+    /// Whether the back wall is made of stripes.
+    pub const fn striped(self) -> bool {
+        !matches!(self, Backdrop::Wall)
+    }
+
+    /// The name on the command line and in `meta.json`.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Backdrop::Wall => "wall",
+            Backdrop::Prisma => "prisma",
+            Backdrop::RandomStripes => "random-stripes",
+        }
+    }
+}
+
 /// Shape of the task objects.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ObjectKind {
@@ -72,8 +113,7 @@ pub struct Kit {
     pub count: usize,
     /// Extra random distractors on the table (FG:Clutter).
     pub clutter: bool,
-    /// Background of cycling rainbow stripes (BG:Prisma).
-    pub prisma: bool,
+    pub backdrop: Backdrop,
     pub skill: Skill,
 }
 
@@ -84,7 +124,7 @@ pub const fn kit(s: Scenario) -> Kit {
         goal: GoalKind::Pad,
         count: 2,
         clutter: false,
-        prisma: false,
+        backdrop: Backdrop::Wall,
         skill: Skill::PickPlace,
     };
     match s {
@@ -100,7 +140,7 @@ pub const fn kit(s: Scenario) -> Kit {
             ..base
         },
         Scenario::BgPrisma => Kit {
-            prisma: true,
+            backdrop: Backdrop::Prisma,
             ..base
         },
         Scenario::NutOnCone => Kit {

@@ -11,8 +11,9 @@ use mujoco_rs::prelude::*;
 use crate::control::{Action, DOWN_QUAT, SETTLE_STEPS, SUBSTEPS};
 use crate::geometry::*;
 use crate::layout::{EpisodeSpec, CLUTTER_POOL};
-use crate::scenario::{kit, Kit, Scenario};
-use crate::scene::{mjcf, parking_xy, PRISMA_STRIPES};
+use crate::rng::{derive_seed, SplitMix64};
+use crate::scenario::{kit, Backdrop, Kit, Scenario};
+use crate::scene::{mjcf_with, parking_xy, PRISMA_STRIPES};
 
 /// Why a scene, its renderer or a frame size could not be set up. The step path has no error
 /// cases: commands are validated before they reach the simulation.
@@ -39,6 +40,9 @@ type Result<T, E = SimError> = std::result::Result<T, E>;
 
 /// Hue advance of the BG:Prisma stripes per control step (a full cycle every 40 steps).
 const PRISMA_HUE_PER_STEP: f64 = 0.025;
+/// Stream of the episode seed that draws a randomised backdrop's colours: apart from the
+/// layout's, so that the same episode seed gives the same layout with either backdrop.
+const BACKDROP_STREAM: u64 = 0xBAC4_D409;
 
 /// Ground truth of one instant, world frame, metres.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -113,7 +117,11 @@ impl Ids {
             *slot = joint_qpos(name)?;
         }
         let n_clutter = if kit.clutter { CLUTTER_POOL.len() } else { 0 };
-        let n_prisma = if kit.prisma { PRISMA_STRIPES } else { 0 };
+        let n_prisma = if kit.backdrop.striped() {
+            PRISMA_STRIPES
+        } else {
+            0
+        };
         Ok(Self {
             arm_qpos,
             torso_qpos: joint_qpos("torso_lift_joint")?,
@@ -219,7 +227,30 @@ pub fn start_pose_ik(target: [f64; 3]) -> [f64; 7] {
 
 /// Colour of prisma stripe `i` at control step `step`: a hue wheel sliding along the wall.
 fn prisma_rgba(i: usize, step: u64) -> [f32; 4] {
-    let h = (i as f64 / PRISMA_STRIPES as f64 + step as f64 * PRISMA_HUE_PER_STEP).fract() * 6.0;
+    let hue = (i as f64 / PRISMA_STRIPES as f64 + step as f64 * PRISMA_HUE_PER_STEP).fract();
+    hsv_rgba(hue, 1.0, 1.0)
+}
+
+/// The still stripe colours of a randomised backdrop for `episode` (its layout seed and task,
+/// so the tasks of one layout differ too): any hue, saturation 0.2-1, value 0.25-1, each stripe
+/// on its own.
+fn random_stripes(episode: &EpisodeSpec) -> [[f32; 4]; PRISMA_STRIPES] {
+    let task = [episode.task.object as u64, episode.task.goal as u64];
+    let mut rng = SplitMix64::new(derive_seed(
+        episode.seed,
+        &[BACKDROP_STREAM, task[0], task[1]],
+    ));
+    std::array::from_fn(|_| {
+        let hue = rng.next_f64();
+        let sat = rng.uniform(0.2, 1.0);
+        let val = rng.uniform(0.25, 1.0);
+        hsv_rgba(hue, sat, val)
+    })
+}
+
+/// HSV (each in [0, 1]) to opaque RGBA.
+fn hsv_rgba(hue: f64, sat: f64, val: f64) -> [f32; 4] {
+    let h = hue.fract() * 6.0;
     let x = 1.0 - ((h % 2.0) - 1.0).abs();
     let (r, g, b) = match h as u32 {
         0 => (1.0, x, 0.0),
@@ -229,7 +260,8 @@ fn prisma_rgba(i: usize, step: u64) -> [f32; 4] {
         4 => (x, 0.0, 1.0),
         _ => (1.0, 0.0, x),
     };
-    [r as f32, g as f32, b as f32, 1.0]
+    let c = |u: f64| (val * (1.0 - sat + sat * u)) as f32;
+    [c(r), c(g), c(b), 1.0]
 }
 
 /// The simulation of one scenario.
@@ -241,17 +273,28 @@ pub struct Sim {
     task: crate::layout::TaskSpec,
     /// Control steps since the end of the reset.
     step: u64,
+    /// The stripe colours of this episode, for a [`Backdrop::RandomStripes`] kit.
+    stripes: [[f32; 4]; PRISMA_STRIPES],
 }
 
 impl Sim {
     /// Compiles the scenario's scene. Allocates; do it once per process.
     pub fn new(scenario: Scenario) -> Result<Self> {
-        let model =
-            MjModel::from_xml_string(&mjcf(scenario)).map_err(|source| SimError::Model {
+        Self::with_backdrop(scenario, kit(scenario).backdrop)
+    }
+
+    /// The scenario's scene with another backdrop (a randomised recording).
+    pub fn with_backdrop(scenario: Scenario, backdrop: Backdrop) -> Result<Self> {
+        let kit = Kit {
+            backdrop,
+            ..kit(scenario)
+        };
+        let model = MjModel::from_xml_string(&mjcf_with(scenario, &kit)).map_err(|source| {
+            SimError::Model {
                 scenario: scenario.name(),
                 source,
-            })?;
-        let kit = kit(scenario);
+            }
+        })?;
         let ids = Ids::look_up(&model, scenario, &kit)?;
         let data = MjData::new(Box::new(model));
         Ok(Self {
@@ -261,6 +304,7 @@ impl Sim {
             ids,
             task: crate::layout::TaskSpec { object: 0, goal: 0 },
             step: 0,
+            stripes: [[1.0; 4]; PRISMA_STRIPES],
         })
     }
 
@@ -287,6 +331,9 @@ impl Sim {
         self.data.reset();
         self.task = episode.task;
         self.step = 0;
+        if self.kit.backdrop == Backdrop::RandomStripes {
+            self.stripes = random_stripes(episode);
+        }
         let layout = &episode.layout;
         let start = self.start_pose(layout.start_offset);
         let arm = start_pose_ik(start);
@@ -380,9 +427,14 @@ impl Sim {
         unsafe { self.data.model_mut() }.geom_rgba_mut()[geom] = rgba;
     }
 
+    /// The stripes' colours at this step: the prisma's hue wheel, or the episode's still ones.
     fn recolour_background(&mut self) {
         for i in 0..self.ids.prisma_geoms.len() {
-            self.set_geom_rgba(self.ids.prisma_geoms[i], prisma_rgba(i, self.step));
+            let rgba = match self.kit.backdrop {
+                Backdrop::RandomStripes => self.stripes[i],
+                _ => prisma_rgba(i, self.step),
+            };
+            self.set_geom_rgba(self.ids.prisma_geoms[i], rgba);
         }
     }
 

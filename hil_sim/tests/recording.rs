@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use hil_sim::dataset::{read_episode, verify, DatasetError, Meta, Split};
 use hil_sim::recorder::{record, RecordConfig};
-use hil_sim::scenario::Scenario;
+use hil_sim::scenario::{Backdrop, Scenario};
 
 fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("hil_sim_test_{name}_{}", std::process::id()));
@@ -20,6 +20,7 @@ fn config(out: &Path, episodes: u64) -> RecordConfig {
         steps: 100,
         seed: 7,
         noise: hil_sim::noise::ActionNoise::NONE,
+        backdrop: None,
         out: out.to_path_buf(),
         progress: false,
     }
@@ -157,6 +158,50 @@ fn noisy_recordings_say_so_and_refuse_to_resume_without_noise() {
     let err = record(&config(&dir, 3)).unwrap_err().to_string();
     assert!(err.contains("noise sigma 0.5 rate 0.3"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A randomised backdrop keeps the scenario's layouts, tasks and labels; only the picture
+/// changes, the stripes differ from episode to episode, and a resume must name it.
+#[test]
+fn a_randomised_backdrop_changes_the_frames_not_the_labels_and_must_match_to_resume() {
+    let (plain, striped) = (temp_dir("plain"), temp_dir("striped"));
+    let res = 64;
+    let with = |dir: &Path, backdrop| RecordConfig {
+        res,
+        steps: 30,
+        backdrop,
+        ..config(dir, 2)
+    };
+    record(&with(&plain, None)).unwrap();
+    record(&with(&striped, Some(Backdrop::RandomStripes))).unwrap();
+    let (mp, ms) = (Meta::load(&plain).unwrap(), Meta::load(&striped).unwrap());
+    assert_eq!(
+        (mp.backdrop, ms.backdrop),
+        (None, Some(Backdrop::RandomStripes))
+    );
+    let eps = |dir: &Path, meta: &Meta| -> Vec<_> {
+        meta.episodes
+            .iter()
+            .map(|e| read_episode(dir, meta, e).unwrap())
+            .collect()
+    };
+    let (p, s) = (eps(&plain, &mp), eps(&striped, &ms));
+    for (a, b) in p.iter().zip(&s) {
+        assert_eq!(a.cmd, b.cmd, "the same expert commands");
+        assert_eq!(a.obj, b.obj, "the same physics");
+        assert_ne!(a.rgb, b.rgb, "another picture");
+    }
+    // The top rows show the back wall: the same paper in both plain episodes, other stripes
+    // in the two striped ones.
+    let top = |e: &hil_sim::dataset::EpisodeData| e.rgb[..3 * res * 4].to_vec();
+    assert_eq!(top(&p[0]), top(&p[1]));
+    assert_ne!(top(&s[0]), top(&s[1]));
+
+    let err = record(&with(&striped, None)).unwrap_err().to_string();
+    assert!(err.contains("backdrop random-stripes"), "{err}");
+    for dir in [plain, striped] {
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
 
 #[test]

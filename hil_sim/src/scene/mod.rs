@@ -18,7 +18,7 @@ pub use objects::parking_xy;
 pub use world::PRISMA_STRIPES;
 
 use crate::geometry::MAX_RES;
-use crate::scenario::{kit, Scenario};
+use crate::scenario::{kit, Kit, Scenario};
 
 /// Formats a vector as MJCF's space-separated list.
 pub(crate) fn v3(v: [f64; 3]) -> String {
@@ -27,7 +27,11 @@ pub(crate) fn v3(v: [f64; 3]) -> String {
 
 /// The complete MJCF document of a scenario.
 pub fn mjcf(scenario: Scenario) -> String {
-    let kit = kit(scenario);
+    mjcf_with(scenario, &kit(scenario))
+}
+
+/// The MJCF document of a scenario with another kit (a recording's backdrop).
+pub fn mjcf_with(scenario: Scenario, kit: &Kit) -> String {
     format!(
         r#"<mujoco model="geeco-{name}">
   <compiler angle="radian" autolimits="true" inertiafromgeom="true"/>
@@ -63,12 +67,12 @@ pub fn mjcf(scenario: Scenario) -> String {
         timestep = crate::control::TIMESTEP,
         res = MAX_RES,
         world_assets = world::assets(),
-        object_assets = objects::assets(&kit),
+        object_assets = objects::assets(kit),
         robot_defaults = robot::defaults(),
         object_defaults = objects::defaults(),
-        world = world::bodies(&kit),
+        world = world::bodies(kit),
         robot = robot::bodies(),
-        objects = objects::bodies(&kit),
+        objects = objects::bodies(kit),
         robot_equality = robot::equality(),
         robot_actuators = robot::actuators(),
     )

@@ -4,7 +4,8 @@ use super::v3;
 use crate::geometry::*;
 use crate::scenario::Kit;
 
-/// Stripes of the BG:Prisma background; their colours are cycled by [`crate::sim`] every step.
+/// Stripes of a striped back wall (BG:Prisma, and randomised recordings); [`crate::sim`] colours
+/// them.
 pub const PRISMA_STRIPES: usize = 12;
 /// x of the wall behind the robot, which fills the top of the camera's view.
 const BACK_WALL_X: f64 = -0.4;
@@ -31,7 +32,7 @@ fn back_wall(kit: &Kit) -> String {
     let h = WALL_HEIGHT / 2.0;
     let half_y = (SIDE_WALL_Y[1] - SIDE_WALL_Y[0]) / 2.0;
     let cy = (SIDE_WALL_Y[1] + SIDE_WALL_Y[0]) / 2.0;
-    if !kit.prisma {
+    if !kit.backdrop.striped() {
         return format!(
             r#"    <geom name="wall_back" type="box" size="0.01 {half_y} {h}" pos="{BACK_WALL_X} {cy} {h}" material="wall_mat" contype="0" conaffinity="0"/>"#
         );
