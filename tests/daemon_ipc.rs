@@ -606,7 +606,10 @@ fn frames_on_late_and_early_against_the_spin_window_are_each_answered() {
             .publish_with(|o| fill_frame(o, step as u32))
             .unwrap();
         let cmd = next_command(&ports, Duration::from_secs(20)).unwrap_or_else(|| {
-            panic!("no command for frame {seq} (gap {gap} ms); log:\n{}", daemon.log_text())
+            panic!(
+                "no command for frame {seq} (gap {gap} ms); log:\n{}",
+                daemon.log_text()
+            )
         });
         assert_eq!(cmd.answers_seq, seq);
         next = Instant::now().max(next);
