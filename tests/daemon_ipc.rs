@@ -142,16 +142,40 @@ fn next_command(ports: &RobotPorts, timeout: Duration) -> Option<Command> {
     wait_for(timeout, || ports.commands.receive().map(|s| *s))
 }
 
-#[test]
-fn daemon_answers_good_frames_and_rejects_bad_ones_across_processes() {
-    let prefix = format!("geeco-test-{}-ipc", std::process::id());
-    let dir = workdir("ipc");
-    let bus = Bus::new(&format!("robot-{}", std::process::id())).unwrap();
+/// A daemon started with `loop_cfg`, a robot on its bus, and a task under way: the common start
+/// of the tests that drive frames. Bind every field: the bus must outlive the ports.
+struct Running {
+    dir: PathBuf,
+    daemon: Daemon,
+    ports: RobotPorts,
+    bus: Bus,
+}
+
+fn start_running(name: &str, loop_cfg: &str) -> Running {
+    let prefix = format!("geeco-test-{}-{name}", std::process::id());
+    let dir = workdir(name);
+    let bus = Bus::new(&format!("robot-{name}-{}", std::process::id())).unwrap();
     let mut ports = bus.robot_ports(&ServiceNames::new(&prefix)).unwrap();
-    let daemon = start_daemon(&dir, &prefix, LOCKSTEP_LOOP);
+    let daemon = start_daemon(&dir, &prefix, loop_cfg);
     wait_state(&ports, controller_state::IDLE, &daemon);
     send_task(&mut ports);
     wait_state(&ports, controller_state::RUNNING, &daemon);
+    Running {
+        dir,
+        daemon,
+        ports,
+        bus,
+    }
+}
+
+#[test]
+fn daemon_answers_good_frames_and_rejects_bad_ones_across_processes() {
+    let Running {
+        dir,
+        daemon,
+        mut ports,
+        bus: _bus,
+    } = start_running("ipc", LOCKSTEP_LOOP);
 
     let mut step = 0u32;
     let mut good = |ports: &mut RobotPorts| {
@@ -290,17 +314,15 @@ struct OverrunRun {
 /// Starts a daemon whose deadline every tick misses (1 us), sends a task and `frames` frames,
 /// and returns what came back (waiting up to `wait` for each command).
 fn overrun_run(name: &str, policy: &str, frames: u32, wait: Duration) -> OverrunRun {
-    let prefix = format!("geeco-test-{}-{name}", std::process::id());
-    let dir = workdir(name);
-    let bus = Bus::new(&format!("robot-{name}-{}", std::process::id())).unwrap();
-    let mut ports = bus.robot_ports(&ServiceNames::new(&prefix)).unwrap();
     let loop_cfg = format!(
         "period_ms = 40.0\ndeadline_ms = 0.001\nmax_frame_age_ms = 1000.0\npoll_us = 100\noverrun = \"{policy}\"\n"
     );
-    let daemon = start_daemon(&dir, &prefix, &loop_cfg);
-    wait_state(&ports, controller_state::IDLE, &daemon);
-    send_task(&mut ports);
-    wait_state(&ports, controller_state::RUNNING, &daemon);
+    let Running {
+        dir,
+        daemon,
+        mut ports,
+        bus: _bus,
+    } = start_running(name, &loop_cfg);
     let mut cmds = Vec::new();
     for step in 0..frames {
         ports
@@ -535,16 +557,14 @@ fn a_second_robot_on_the_same_prefix_is_refused_while_the_first_lives() {
 /// two) are refused as `too_soon` and never answered.
 #[test]
 fn a_frame_flood_is_refused_frame_by_frame() {
-    let prefix = format!("geeco-test-{}-flood", std::process::id());
-    let dir = workdir("flood");
-    let bus = Bus::new(&format!("robot-flood-{}", std::process::id())).unwrap();
-    let mut ports = bus.robot_ports(&ServiceNames::new(&prefix)).unwrap();
     let loop_cfg = "period_ms = 40.0\ndeadline_ms = 40.0\nmax_frame_age_ms = 1000.0\n\
                     poll_us = 100\nmin_frame_interval_ms = 20.0\n";
-    let daemon = start_daemon(&dir, &prefix, loop_cfg);
-    wait_state(&ports, controller_state::IDLE, &daemon);
-    send_task(&mut ports);
-    wait_state(&ports, controller_state::RUNNING, &daemon);
+    let Running {
+        dir,
+        daemon,
+        mut ports,
+        bus: _bus,
+    } = start_running("flood", loop_cfg);
     // 20 frames 2.5 ms apart, as a flooding robot would send them; the daemon keeps up (the
     // tiny model takes well under a millisecond), so it sees each one.
     let mut answered = 0;
@@ -584,16 +604,14 @@ fn a_frame_flood_is_refused_frame_by_frame() {
 /// time, one late past that window and one early before it are each answered, once.
 #[test]
 fn frames_on_late_and_early_against_the_spin_window_are_each_answered() {
-    let prefix = format!("geeco-test-{}-spin", std::process::id());
-    let dir = workdir("spin");
-    let bus = Bus::new(&format!("robot-spin-{}", std::process::id())).unwrap();
-    let mut ports = bus.robot_ports(&ServiceNames::new(&prefix)).unwrap();
     let loop_cfg = "period_ms = 40.0\ndeadline_ms = 40.0\nmax_frame_age_ms = 1000.0\n\
                     poll_us = 100\nspin_us = 2000\n";
-    let daemon = start_daemon(&dir, &prefix, loop_cfg);
-    wait_state(&ports, controller_state::IDLE, &daemon);
-    send_task(&mut ports);
-    wait_state(&ports, controller_state::RUNNING, &daemon);
+    let Running {
+        dir,
+        daemon,
+        mut ports,
+        bus: _bus,
+    } = start_running("spin", loop_cfg);
     // Gaps before each frame: the first sets the due time; then on time, late by 25 ms (past
     // the 2 ms window), early by 30 ms (before it), and on time again.
     let gaps_ms = [0u64, 40, 65, 10, 40];
