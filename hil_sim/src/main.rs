@@ -88,7 +88,8 @@ enum Command {
         #[arg(long, default_value_t = 0.0)]
         contact_noise: f64,
         /// Record with another backdrop than the scenario's: `random-stripes` puts a striped
-        /// back wall behind the table, each stripe a random colour per episode (domain
+        /// back wall behind the table, each stripe a random colour per episode;
+        /// `drifting-stripes` moves each stripe to a new random colour every 10 steps (domain
         /// randomisation; the layouts, tasks and labels are those of the scenario's own).
         #[arg(long, value_enum)]
         backdrop: Option<Backdrop>,

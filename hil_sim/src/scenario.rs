@@ -35,6 +35,10 @@ pub enum Backdrop {
     /// randomisation for recordings (`hil_sim record --backdrop random-stripes`); no scenario
     /// has it.
     RandomStripes,
+    /// The same random stripes, each moving to a new random colour every 10 control steps: the
+    /// background changes during the episode and between the frames and the target image, as
+    /// on BG:Prisma, but along random paths (`hil_sim record --backdrop drifting-stripes`).
+    DriftingStripes,
 }
 
 impl Backdrop {
@@ -43,12 +47,18 @@ impl Backdrop {
         !matches!(self, Backdrop::Wall)
     }
 
+    /// Whether the stripes' colours are drawn at random (a recording's domain randomisation).
+    pub const fn random(self) -> bool {
+        matches!(self, Backdrop::RandomStripes | Backdrop::DriftingStripes)
+    }
+
     /// The name on the command line and in `meta.json`.
     pub const fn name(self) -> &'static str {
         match self {
             Backdrop::Wall => "wall",
             Backdrop::Prisma => "prisma",
             Backdrop::RandomStripes => "random-stripes",
+            Backdrop::DriftingStripes => "drifting-stripes",
         }
     }
 }

@@ -231,21 +231,69 @@ fn prisma_rgba(i: usize, step: u64) -> [f32; 4] {
     hsv_rgba(hue, 1.0, 1.0)
 }
 
-/// The still stripe colours of a randomised backdrop for `episode` (its layout seed and task,
-/// so the tasks of one layout differ too): any hue, saturation 0.2-1, value 0.25-1, each stripe
-/// on its own.
-fn random_stripes(episode: &EpisodeSpec) -> [[f32; 4]; PRISMA_STRIPES] {
-    let task = [episode.task.object as u64, episode.task.goal as u64];
-    let mut rng = SplitMix64::new(derive_seed(
-        episode.seed,
-        &[BACKDROP_STREAM, task[0], task[1]],
-    ));
-    std::array::from_fn(|_| {
-        let hue = rng.next_f64();
-        let sat = rng.uniform(0.2, 1.0);
-        let val = rng.uniform(0.25, 1.0);
-        hsv_rgba(hue, sat, val)
-    })
+/// Control steps from one key colouring of a drifting backdrop to the next (0.4 s; BG:Prisma's
+/// hue wheel turns once in 40 steps).
+const DRIFT_STEPS: u64 = 10;
+
+type Stripes = [[f32; 4]; PRISMA_STRIPES];
+
+/// The colours of a randomised backdrop, drawn from the episode's seed and task (so the tasks
+/// of one layout differ too): key colourings of any hue, saturation 0.2-1 and value 0.25-1,
+/// each stripe on its own. A still backdrop shows the first key all episode; a drifting one
+/// moves linearly to the next key every [`DRIFT_STEPS`], so the target image (the
+/// demonstration's last frame) and the frames before it differ behind the table.
+#[derive(Debug, Clone)]
+struct RandomBackdrop {
+    drifting: bool,
+    rng: SplitMix64,
+    /// The key `from` is: colours at step `key * DRIFT_STEPS`.
+    key: u64,
+    from: Stripes,
+    to: Stripes,
+}
+
+impl RandomBackdrop {
+    fn new(episode: &EpisodeSpec, drifting: bool) -> Self {
+        let task = [episode.task.object as u64, episode.task.goal as u64];
+        let mut rng = SplitMix64::new(derive_seed(
+            episode.seed,
+            &[BACKDROP_STREAM, task[0], task[1]],
+        ));
+        let from = Self::draw(&mut rng);
+        let to = Self::draw(&mut rng);
+        Self {
+            drifting,
+            rng,
+            key: 0,
+            from,
+            to,
+        }
+    }
+
+    fn draw(rng: &mut SplitMix64) -> Stripes {
+        std::array::from_fn(|_| {
+            let hue = rng.next_f64();
+            let sat = rng.uniform(0.2, 1.0);
+            let val = rng.uniform(0.25, 1.0);
+            hsv_rgba(hue, sat, val)
+        })
+    }
+
+    /// The colours at control step `step` (steps of an episode come in order).
+    fn at(&mut self, step: u64) -> Stripes {
+        if !self.drifting {
+            return self.from;
+        }
+        while self.key < step / DRIFT_STEPS {
+            self.from = self.to;
+            self.to = Self::draw(&mut self.rng);
+            self.key += 1;
+        }
+        let t = (step % DRIFT_STEPS) as f32 / DRIFT_STEPS as f32;
+        std::array::from_fn(|i| {
+            std::array::from_fn(|c| self.from[i][c] + t * (self.to[i][c] - self.from[i][c]))
+        })
+    }
 }
 
 /// HSV (each in [0, 1]) to opaque RGBA.
@@ -273,8 +321,8 @@ pub struct Sim {
     task: crate::layout::TaskSpec,
     /// Control steps since the end of the reset.
     step: u64,
-    /// The stripe colours of this episode, for a [`Backdrop::RandomStripes`] kit.
-    stripes: [[f32; 4]; PRISMA_STRIPES],
+    /// This episode's stripe colours, for a randomised backdrop.
+    random_backdrop: Option<RandomBackdrop>,
 }
 
 impl Sim {
@@ -304,7 +352,7 @@ impl Sim {
             ids,
             task: crate::layout::TaskSpec { object: 0, goal: 0 },
             step: 0,
-            stripes: [[1.0; 4]; PRISMA_STRIPES],
+            random_backdrop: None,
         })
     }
 
@@ -331,9 +379,10 @@ impl Sim {
         self.data.reset();
         self.task = episode.task;
         self.step = 0;
-        if self.kit.backdrop == Backdrop::RandomStripes {
-            self.stripes = random_stripes(episode);
-        }
+        let backdrop = self.kit.backdrop;
+        self.random_backdrop = backdrop
+            .random()
+            .then(|| RandomBackdrop::new(episode, backdrop == Backdrop::DriftingStripes));
         let layout = &episode.layout;
         let start = self.start_pose(layout.start_offset);
         let arm = start_pose_ik(start);
@@ -427,13 +476,11 @@ impl Sim {
         unsafe { self.data.model_mut() }.geom_rgba_mut()[geom] = rgba;
     }
 
-    /// The stripes' colours at this step: the prisma's hue wheel, or the episode's still ones.
+    /// The stripes' colours at this step: the prisma's hue wheel, or the episode's random ones.
     fn recolour_background(&mut self) {
+        let random = self.random_backdrop.as_mut().map(|b| b.at(self.step));
         for i in 0..self.ids.prisma_geoms.len() {
-            let rgba = match self.kit.backdrop {
-                Backdrop::RandomStripes => self.stripes[i],
-                _ => prisma_rgba(i, self.step),
-            };
+            let rgba = random.map_or_else(|| prisma_rgba(i, self.step), |r| r[i]);
             self.set_geom_rgba(self.ids.prisma_geoms[i], rgba);
         }
     }

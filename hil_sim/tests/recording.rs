@@ -204,6 +204,59 @@ fn a_randomised_backdrop_changes_the_frames_not_the_labels_and_must_match_to_res
     }
 }
 
+/// A drifting backdrop starts as the still one and moves during the episode, so its target
+/// image (the last frame) shows another wall than its first frame; the physics are the same.
+#[test]
+fn a_drifting_backdrop_starts_as_the_still_one_and_moves_before_the_target_image() {
+    let (still, drifting) = (temp_dir("still"), temp_dir("drifting"));
+    let (res, steps) = (64, 30);
+    let with = |dir: &Path, backdrop| RecordConfig {
+        res,
+        steps,
+        backdrop: Some(backdrop),
+        ..config(dir, 1)
+    };
+    record(&with(&still, Backdrop::RandomStripes)).unwrap();
+    record(&with(&drifting, Backdrop::DriftingStripes)).unwrap();
+    let first_episode = |dir: &Path| {
+        let meta = Meta::load(dir).unwrap();
+        (
+            meta.backdrop,
+            read_episode(dir, &meta, &meta.episodes[0]).unwrap(),
+        )
+    };
+    let ((sb, s), (db, d)) = (first_episode(&still), first_episode(&drifting));
+    assert_eq!(
+        (sb, db),
+        (
+            Some(Backdrop::RandomStripes),
+            Some(Backdrop::DriftingStripes)
+        )
+    );
+    assert_eq!(s.cmd, d.cmd, "the same expert commands");
+    assert_eq!(s.obj, d.obj, "the same physics");
+    let frame_len = res * res * 3;
+    assert_eq!(d.rgb.len(), steps as usize * frame_len);
+    // The same arm in both at every step, so any difference is the wall; its top rows show
+    // nothing else.
+    let frame = |e: &hil_sim::dataset::EpisodeData, t: usize| {
+        e.rgb[t * frame_len..(t + 1) * frame_len].to_vec()
+    };
+    let top = |e: &hil_sim::dataset::EpisodeData, t: usize| frame(e, t)[..3 * res * 4].to_vec();
+    assert_eq!(frame(&s, 0), frame(&d, 0), "key 0 is the still backdrop");
+    for t in [1, 11, steps as usize - 1] {
+        assert_ne!(top(&s, t), top(&d, t), "drifted away by step {t}");
+    }
+
+    let err = record(&with(&drifting, Backdrop::RandomStripes))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("backdrop drifting-stripes"), "{err}");
+    for dir in [still, drifting] {
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
+
 #[test]
 fn contact_noise_is_part_of_what_a_resume_must_match_and_old_files_read_as_none() {
     let transit = hil_sim::noise::ActionNoise::new(0.5, 0.3).unwrap();
