@@ -40,7 +40,14 @@ start_load() {
     LOAD_PID=$!
 }
 stop_load() { [ -n "$LOAD_PID" ] && kill "$LOAD_PID" 2>/dev/null; wait "$LOAD_PID" 2>/dev/null || true; LOAD_PID=""; }
-trap stop_load EXIT
+# Memory compaction may move mlocked pages, and a tick that touches one while it moves takes a
+# minor fault (seen once in a quiet hour; the daemon warns at setup). Off for the soak, as on
+# PREEMPT_RT kernels; the machine's own setting comes back at exit.
+COMPACT=/proc/sys/vm/compact_unevictable_allowed
+OLD_COMPACT=$(cat "$COMPACT" 2>/dev/null || true)
+[ -w "$COMPACT" ] && echo 0 > "$COMPACT"
+restore() { stop_load; [ -n "$OLD_COMPACT" ] && echo "$OLD_COMPACT" > "$COMPACT" || true; }
+trap restore EXIT
 
 for cond in $CONDITIONS; do
     echo "soak: $cond, daemon + simulator for $MINUTES min"

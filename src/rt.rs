@@ -59,6 +59,14 @@ pub fn retain_freed_memory() -> bool {
     false
 }
 
+/// Whether the kernel's memory compaction may migrate mlocked pages
+/// (`/proc/sys/vm/compact_unevictable_allowed`, 1 by default except on PREEMPT_RT). A page is
+/// unmapped while it moves, so a locked page can still fault once. Read once at setup.
+fn compaction_moves_locked_pages() -> bool {
+    std::fs::read_to_string("/proc/sys/vm/compact_unevictable_allowed")
+        .is_ok_and(|v| v.trim() == "1")
+}
+
 /// Applies `cfg` to the calling thread (and `mlockall` and [`retain_freed_memory`] to the
 /// process).
 pub fn apply(cfg: &RtConfig) -> Granted {
@@ -74,6 +82,13 @@ pub fn apply(cfg: &RtConfig) -> Granted {
         // SAFETY: plain syscall with flag arguments.
         if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
             g.mlockall = true;
+            if compaction_moves_locked_pages() {
+                log::warn!(
+                    "vm.compact_unevictable_allowed is 1: memory compaction may move locked pages, \
+                     and a tick that touches one takes a minor page fault; set it to 0 for real-time \
+                     runs (PREEMPT_RT kernels default to 0)"
+                );
+            }
         } else {
             log::warn!(
                 "mlockall refused ({}); pages may fault on the tick",
