@@ -133,12 +133,13 @@ def main(out: str, minutes: float, conditions: list[str]) -> None:
         ax.set_yscale("log")
         ax.set_xscale("log")  # cyclictest's microseconds and the daemon's milliseconds on one axis
         ax.set_xlabel("ms (log scale)")
-        ax.set_title(f"{cond}: {d['ticks']} ticks, {d['deadline_misses']} misses, "
+        n = d["deadline_misses"]
+        ax.set_title(f"{cond}: {d['ticks']} ticks, {n} miss{'' if n == 1 else 'es'}, "
                      f"p99.9 {d['latency_ms']['p999']:.2f} ms")
         ax.grid(True, which="both", alpha=0.3)
     axes[0][0].set_ylabel("count (log scale)")
     handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncols=2, frameon=False)
+    fig.legend(handles, labels, loc="outside lower center", ncols=min(2, len(conditions)), frameon=False)
     fig.suptitle(f"Soak, {minutes:g} min per condition, 25 Hz, {host()}")
     fig.savefig(f"{out}/soak_latency.png")
     text = f"{minutes:g} min per condition on {host()}\n\n" + "\n".join(rows) + "\n"
