@@ -147,7 +147,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="channels-last conv weights (auto: on for CPU, where oneDNN is faster)")
     p.add_argument("--amp", default="off", choices=("off", "bf16"),
                    help="bf16 autocast for the forward pass (weights, optimiser and validation "
-                        "stay float32); on CPUs with AMX (this one) a step is about 2x faster")
+                        "stay float32); on CPUs with AMX a step is about 2x faster, on CPUs "
+                        "without native bf16 (AVX2 only) many times slower: a warning says so")
     p.add_argument("--init-from", default=None, metavar="CKPT",
                    help="start a fresh run from the weights of a checkpoint (.pt) or of an "
                         "exported model (.onnx, e.g. a shipped one) of the same res, width, "
@@ -248,6 +249,19 @@ def data_paths(data: list[str]) -> str | list[str]:
     return paths[0] if len(paths) == 1 else paths
 
 
+def cpu_has_native_bf16(cpuinfo: str = "/proc/cpuinfo") -> bool | None:
+    """Whether the CPU computes bf16 natively (AVX512-BF16 or AMX-BF16), from its flags; None
+    where /proc/cpuinfo is missing. Without either, oneDNN emulates bf16: on a 2-vCPU AVX2 EPYC
+    a conv stack's step measured 12x slower under bf16 autocast than in float32."""
+    try:
+        with open(cpuinfo) as f:
+            flags = next((line.split(":", 1)[1].split() for line in f
+                          if line.startswith("flags")), [])
+    except OSError:
+        return None
+    return "avx512_bf16" in flags or "amx_bf16" in flags
+
+
 def lr_at(step: int, base: float, total: int, decay_from: int | None, final: float) -> float:
     """The learning rate for gradient step ``step`` (0-based): ``base`` until ``decay_from``,
     then a straight line to ``final`` at ``total``."""
@@ -321,6 +335,9 @@ def main(argv=None):
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     dist_ = Dist(args.device)
     dev = dist_.device
+    if args.amp == "bf16" and dev.type == "cpu" and cpu_has_native_bf16() is False:
+        log.warning("--amp bf16 on a CPU without AVX512-BF16 or AMX-BF16: bf16 is emulated "
+                    "and a step is many times slower than float32; --amp off is faster here")
     threads = args.threads or max(1, (os.cpu_count() or 2) // max(1, dist_.local_world))
     torch.set_num_threads(threads)
     try:

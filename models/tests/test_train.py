@@ -251,3 +251,14 @@ def test_a_bad_config_is_refused_by_name(tmp_path):
         assert e.code == 2  # argparse's usage error: --data, --steps required
     else:
         raise AssertionError("no --data and no --config was accepted")
+
+
+def test_native_bf16_is_read_from_the_cpu_flags(tmp_path):
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx2 fma\n")
+    assert train.cpu_has_native_bf16(str(info)) is False
+    info.write_text("processor\t: 0\nflags\t\t: fpu avx2 avx512f avx512_bf16\n")
+    assert train.cpu_has_native_bf16(str(info)) is True
+    info.write_text("processor\t: 0\nflags\t\t: fpu avx2 amx_bf16 amx_tile\n")
+    assert train.cpu_has_native_bf16(str(info)) is True
+    assert train.cpu_has_native_bf16(str(tmp_path / "missing")) is None
