@@ -166,7 +166,9 @@ impl Controller {
         self.episode = None;
     }
 
-    /// Checks a frame and adds it to the window. A rejected frame changes nothing.
+    /// Checks a frame and adds it to the window. A rejected frame changes nothing, except that
+    /// a frame refused as too soon still counts as seen in the robot's sequence: it arrived,
+    /// so it is no gap ([`Controller::frame_gaps`] counts only frames that never did).
     ///
     /// A frame stamped after its own arrival (both stamps are this machine's CLOCK_MONOTONIC)
     /// is refused: it would never count as stale and its latency could not be measured.
@@ -184,8 +186,10 @@ impl Controller {
                 expected,
             });
         }
-        let left = self.frame_rate.check(obs.capture_ns)?;
+        // The sequence first: a frame the rate guard refuses has still arrived, and checking it
+        // after the guard would count it as a lost frame at the next accepted one.
         self.frames_seq.accept(obs.header.seq)?;
+        let left = self.frame_rate.check(obs.capture_ns)?;
         self.frame_rate.accept(obs.capture_ns, left);
         self.ring.push(obs.pixels(), &obs.joints);
         Ok(FrameInfo {

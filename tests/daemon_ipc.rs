@@ -557,6 +557,7 @@ fn a_second_robot_on_the_same_prefix_is_refused_while_the_first_lives() {
 /// two) are refused as `too_soon` and never answered.
 #[test]
 fn a_frame_flood_is_refused_frame_by_frame() {
+    const INTERVAL_NS: u64 = 20_000_000;
     let loop_cfg = "period_ms = 40.0\ndeadline_ms = 40.0\nmax_frame_age_ms = 1000.0\n\
                     poll_us = 100\nmin_frame_interval_ms = 20.0\n";
     let Running {
@@ -565,10 +566,25 @@ fn a_frame_flood_is_refused_frame_by_frame() {
         mut ports,
         bus: _bus,
     } = start_running("flood", loop_cfg);
-    // 20 frames 2.5 ms apart, as a flooding robot would send them; the daemon keeps up (the
-    // tiny model takes well under a millisecond), so it sees each one.
-    let mut answered = 0;
-    for step in 0..20u32 {
+    // 20 frames 2.5 ms apart, as a flooding robot would send them. The first is answered
+    // before the rest follow, so the daemon's sequence count starts at it. On a loaded machine
+    // the flood takes longer than its nominal 50 ms (so the guard may pass more frames), and
+    // frames may be overwritten in the 2-deep queue before the daemon looks (`lost_frames`):
+    // the bounds below follow from the time the flood really took, not from the nominal one.
+    let flood_start = mono_ns();
+    let first = ports
+        .observations
+        .publish_with(|o| fill_frame(o, 0))
+        .unwrap();
+    let cmd = next_command(&ports, Duration::from_secs(5)).unwrap_or_else(|| {
+        panic!(
+            "the first frame was not answered; log:\n{}",
+            daemon.log_text()
+        )
+    });
+    assert_eq!(cmd.answers_seq, first);
+    let mut answered = 1;
+    for step in 1..20u32 {
         ports
             .observations
             .publish_with(|o| fill_frame(o, step))
@@ -578,24 +594,57 @@ fn a_frame_flood_is_refused_frame_by_frame() {
             answered += 1;
         }
     }
-    while next_command(&ports, Duration::from_millis(300)).is_some() {
+    // Every capture stamp of the flood lies within `flood_ns` after `flood_start`.
+    let flood_ns = mono_ns() - flood_start;
+    // After a pause of more than one interval a frame is accepted again; its answer also shows
+    // that the daemon has taken every frame before it.
+    std::thread::sleep(Duration::from_millis(50));
+    let last = ports
+        .observations
+        .publish_with(|o| fill_frame(o, 20))
+        .unwrap();
+    let closed = wait_for(Duration::from_secs(5), || {
+        let cmd = ports.commands.receive()?;
+        if cmd.answers_seq == last {
+            return Some(());
+        }
         answered += 1;
-    }
-    // About 50 ms of frames: a burst of two, then one per 20 ms at most; the rest refused.
+        None
+    });
     assert!(
-        (1..=4).contains(&answered),
-        "{answered} answered; log:\n{}",
+        closed.is_some(),
+        "the frame after the flood was not answered; log:\n{}",
         daemon.log_text()
     );
     let report = daemon.terminate_and_read_report(&dir);
-    let too_soon = report["counters"]["rejected_frames"]["too_soon"]
-        .as_u64()
-        .unwrap_or(0);
-    let superseded = report["counters"]["superseded_frames"]
-        .as_u64()
-        .unwrap_or(0);
-    assert_eq!(too_soon + superseded + answered, 20, "{report:#}");
-    assert!(too_soon >= 14, "{report:#}");
+    let count = |v: &serde_json::Value| v.as_u64().unwrap_or(0);
+    let counters = &report["counters"];
+    let too_soon = count(&counters["rejected_frames"]["too_soon"]);
+    let rejected: u64 = counters["rejected_frames"]
+        .as_object()
+        .map_or(0, |m| m.values().map(count).sum());
+    let superseded = count(&counters["superseded_frames"]);
+    let lost = count(&counters["lost_frames"]);
+    // Ticks on an accepted frame, answered or (older than max_frame_age_ms) not.
+    let acted_on = count(&report["ticks"]) + count(&report["stale_frames"]);
+    assert_eq!(rejected, too_soon, "{report:#}");
+    // Each of the 21 frames, from the first to the closing one, is refused, superseded by a
+    // newer one taken in the same pass, acted on, or lost in the queue: once, whatever the load.
+    assert_eq!(too_soon + superseded + acted_on + lost, 21, "{report:#}");
+    // A bucket of two intervals: N frames accepted over a capture span T need
+    // N <= 2 + T / interval (a burst of two, then one per interval).
+    let accepted = superseded + acted_on - 1; // the closing frame aside
+    let max_accepted = 2 + flood_ns / INTERVAL_NS;
+    assert!(
+        accepted <= max_accepted,
+        "{accepted} frames of the flood accepted, at most {max_accepted} in {:.1} ms: {report:#}",
+        flood_ns as f64 / 1e6
+    );
+    assert!(
+        (1..=accepted).contains(&answered),
+        "{answered} answered, {accepted} accepted; log:\n{}",
+        daemon.log_text()
+    );
     drop(daemon);
     let _ = std::fs::remove_dir_all(&dir);
 }
