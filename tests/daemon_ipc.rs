@@ -486,6 +486,14 @@ fn a_restarted_robot_is_served_and_a_duplicate_task_is_refused() {
             frame_answered(&mut ports, episode, 1);
         }
     }
+    // The log lines come from the daemon's logger thread, which may not have run yet when
+    // robot 2's command arrives (a loaded machine): stop the daemon, whose report is written
+    // only after the logger has drained its queue, and read the log after that.
+    let report = daemon.terminate_and_read_report(&dir);
+    let counters = &report["counters"];
+    assert_eq!(counters["episodes"], 2, "{report:#}");
+    assert_eq!(counters["rejected_tasks"], 1, "{report:#}");
+    assert_eq!(counters["telemetry_dropped"], 0, "{report:#}");
     let log = daemon.log_text();
     assert!(
         log.contains("already running"),
