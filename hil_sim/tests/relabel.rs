@@ -13,7 +13,7 @@ use hil_sim::metrics::MetricTracker;
 use hil_sim::noise::ActionNoise;
 use hil_sim::rng::{derive_seed, SplitMix64};
 use hil_sim::scenario::Scenario;
-use hil_sim::sim::Sim;
+use hil_sim::sim::{Sim, Truth};
 
 /// Steps of an evaluation episode, as the controller gets them.
 const STEPS: u32 = 200;
@@ -142,4 +142,34 @@ fn relabelling_from_the_experts_own_states_succeeds_like_the_expert() {
             assert!(metrics.result().goal, "{scenario} episode {k}");
         }
     }
+}
+
+/// A state a policy reaches and the expert never does: the cube lifted 10 cm in closed
+/// fingers, 2.5 cm off the grip site. The relabelling expert must carry it on (gripper
+/// closed), not open and drop it; the same cube resting on the table is not held.
+#[test]
+fn relabelling_keeps_an_off_centre_grasp_closed() {
+    let sim = Sim::new(Scenario::Goal2Cube2Pick).unwrap();
+    let held = Truth {
+        ee: [1.25, 0.75, TABLE_Z + 0.125],
+        obj: [1.25, 0.775, TABLE_Z + 0.125],
+        goal: [1.35, 0.45, TABLE_Z],
+        finger: [0.0153, 0.0153],
+        gripper: [1.25, 0.75, TABLE_Z + 0.25],
+        other: None,
+    };
+    let mut expert = Expert::new(sim.kit());
+    let a = expert.relabel(&held);
+    assert_eq!(expert.phase_name(), "carry");
+    assert_ne!(a.grip, Gripper::Open, "{a:?}");
+
+    let resting = Truth {
+        obj: [1.25, 0.775, TABLE_Z + 0.025],
+        ee: [1.25, 0.75, TABLE_Z + 0.025],
+        ..held
+    };
+    let mut expert = Expert::new(sim.kit());
+    let a = expert.relabel(&resting);
+    assert_eq!(expert.phase_name(), "approach");
+    assert_eq!(a.grip, Gripper::Open);
 }

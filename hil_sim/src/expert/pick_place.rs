@@ -2,7 +2,7 @@
 
 use super::{grip_height, horizontal, norm, sub, toward};
 use crate::control::{Action, Gripper};
-use crate::geometry::TABLE_Z;
+use crate::geometry::{CUBE_HALF, TABLE_Z};
 use crate::sim::Truth;
 
 const APPROACH_HEIGHT: f64 = 0.05;
@@ -20,11 +20,18 @@ const CLOSE_STILL: f64 = 0.0005;
 const RELEASE_OPENING: f64 = 0.035;
 const RELEASE_MAX_STEPS: u32 = 3;
 const IDLE_STEPS: u32 = 10;
-/// Relabelling: the object counts as held when its centre is this close to the grip site
-/// (horizontally, vertically) and the fingers are neither open nor shut on nothing.
+/// Relabelling: the object counts as held when the fingers are neither open nor shut on
+/// nothing and its centre is this close to the grip site (horizontally, vertically), as in
+/// the expert's own grasps...
 const HELD_XY: f64 = 0.015;
 const HELD_Z: f64 = 0.02;
 const HELD_OPENING: [f64; 2] = [0.008, 0.03];
+/// ...or, off the table by this much, anywhere within this of the grip site: a policy's
+/// grasp often holds the cube off-centre, 2-3 cm from the site, and a lifted object near
+/// closed fingers is in them. Without this the relabelling expert commanded "open" on 61 %
+/// of the carrying steps a GEECO-D policy collected (the demonstrations: 0.1 %).
+const HELD_LIFTED: f64 = 0.01;
+const HELD_REACH: f64 = 0.04;
 /// Relabelling: an object not held this close to the goal (horizontally) counts as placed,
 /// falling or resting (inside the metric's 5 cm, so that a marginal placement is redone).
 const PLACED_DIST: f64 = 0.04;
@@ -88,9 +95,9 @@ impl PickPlace {
     pub fn resync(&mut self, t: &Truth) {
         let d = sub(t.obj, t.ee);
         let o = opening(t);
-        let held = horizontal(d) < HELD_XY
-            && d[2].abs() < HELD_Z
-            && (HELD_OPENING[0]..HELD_OPENING[1]).contains(&o);
+        let centred = horizontal(d) < HELD_XY && d[2].abs() < HELD_Z;
+        let lifted = t.obj[2] > TABLE_Z + CUBE_HALF + HELD_LIFTED && norm(d) < HELD_REACH;
+        let held = (centred || lifted) && (HELD_OPENING[0]..HELD_OPENING[1]).contains(&o);
         let placed = !held && horizontal(sub(t.obj, t.goal)) < PLACED_DIST;
         let grasp = [t.obj[0], t.obj[1], grip_height(t.obj)];
         let aligned = horizontal(sub(grasp, t.ee)) < ALIGNED_XY;
