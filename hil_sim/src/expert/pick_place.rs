@@ -26,9 +26,10 @@ const IDLE_STEPS: u32 = 10;
 const HELD_XY: f64 = 0.015;
 const HELD_Z: f64 = 0.02;
 const HELD_OPENING: [f64; 2] = [0.008, 0.03];
-/// ...or, off the table by this much, anywhere within this of the grip site: a policy's
-/// grasp often holds the cube off-centre, 2-3 cm from the site, and a lifted object near
-/// closed fingers is in them. Without this the relabelling expert commanded "open" on 61 %
+/// ...or lifted this much above the resting centre of the tallest object (a cube; nut and
+/// ball rest lower), anywhere within this of the grip site: a policy's grasp often holds
+/// the cube off-centre, 2-3 cm from the site, and a lifted object near closed fingers is in
+/// them. Without this the relabelling expert commanded "open" on 61 %
 /// of the carrying steps a GEECO-D policy collected (the demonstrations: 0.1 %).
 const HELD_LIFTED: f64 = 0.01;
 const HELD_REACH: f64 = 0.04;
