@@ -6,7 +6,7 @@
 //! the spawn area) are counted apart, not handed over.
 
 use hil_sim::control::{Action, Gripper};
-use hil_sim::expert::Expert;
+use hil_sim::expert::{Expert, GRASP_DZ, GRASP_XY};
 use hil_sim::geometry::{SPAWN_X, SPAWN_Y, TABLE_Z};
 use hil_sim::layout::EpisodeSpec;
 use hil_sim::metrics::MetricTracker;
@@ -123,23 +123,93 @@ fn relabelling_expert_completes_pushing_from_poor_policy_states() {
     check(Scenario::Goal2Cube2Push);
 }
 
+/// On the expert's own states the relabelling expert gives the expert's own commands, step
+/// for step: relabelling changes nothing where the expert itself drove.
 #[test]
-fn relabelling_from_the_experts_own_states_succeeds_like_the_expert() {
+fn relabelling_the_experts_own_states_gives_its_own_commands() {
     for scenario in [Scenario::Goal2Cube2Pick, Scenario::Goal2Cube2Push] {
         let mut sim = Sim::new(scenario).unwrap();
         for k in 0..10 {
             let spec = EpisodeSpec::from_seed(scenario, derive_seed(5, &[k]));
             sim.reset(&spec);
             let mut expert = Expert::new(sim.kit());
+            let mut relabeller = Expert::new(sim.kit());
             let mut metrics = MetricTracker::default();
-            for _ in 0..100 {
+            for step in 0..100 {
+                let t = sim.truth();
+                metrics.update(&t);
+                let a = expert.act(&t);
+                let label = relabeller.relabel(&t);
+                assert_eq!(
+                    label,
+                    a,
+                    "{scenario} episode {k} step {step}: relabeller in {}, expert in {}",
+                    relabeller.phase_name(),
+                    expert.phase_name()
+                );
+                sim.step(&a);
+            }
+            metrics.update(&sim.truth());
+            assert!(metrics.result().goal, "{scenario} episode {k}");
+        }
+    }
+}
+
+fn toward(target: [f64; 3], ee: [f64; 3], grip: Gripper) -> Action {
+    Action::new([0, 1, 2].map(|i| 6.0 * (target[i] - ee[i])), grip)
+}
+
+/// The relabeller closes wherever closing grasps, not only where the expert itself closes
+/// (within 2 mm of the grasp point): a policy's grasps land up to 1.5 cm off it and succeed.
+/// At the grasp region's corners (just inside `GRASP_XY` in a random direction, at both ends
+/// of `GRASP_DZ`), reached with open fingers on 24 layouts (random cube yaw each), the
+/// relabeller must label "close" and, driving on from there, pick the cube up every time.
+#[test]
+fn closing_anywhere_in_the_grasp_region_holds() {
+    let mut sim = Sim::new(Scenario::Goal2Cube2Pick).unwrap();
+    let mut rng = SplitMix64::new(3);
+    let r = GRASP_XY - 0.001;
+    for dz in [GRASP_DZ[0] + 0.001, GRASP_DZ[1] - 0.001] {
+        for k in 0..24 {
+            let spec = EpisodeSpec::from_seed(Scenario::Goal2Cube2Pick, derive_seed(77, &[k]));
+            sim.reset(&spec);
+            let obj = sim.truth().obj;
+            let th = rng.uniform(-std::f64::consts::PI, std::f64::consts::PI);
+            let grasp = [
+                obj[0] + r * th.cos(),
+                obj[1] + r * th.sin(),
+                obj[2].max(TABLE_Z + 0.022) + dz,
+            ];
+            // Down onto the offset point from 5 cm above it, fingers open.
+            for target in [[grasp[0], grasp[1], grasp[2] + 0.05], grasp] {
+                for _ in 0..60 {
+                    let t = sim.truth();
+                    sim.step(&toward(target, t.ee, Gripper::Open));
+                }
+            }
+            let mut expert = Expert::new(sim.kit());
+            let mut metrics = MetricTracker::default();
+            let first = expert.relabel(&sim.truth());
+            assert_eq!(
+                (expert.phase_name(), first.grip),
+                ("close", Gripper::Close),
+                "layout {k}, {:.1} cm off at dz {:+.1} cm",
+                r * 100.0,
+                dz * 100.0
+            );
+            sim.step(&first);
+            for _ in 0..40 {
                 let t = sim.truth();
                 metrics.update(&t);
                 let a = expert.relabel(&t);
                 sim.step(&a);
             }
-            metrics.update(&sim.truth());
-            assert!(metrics.result().goal, "{scenario} episode {k}");
+            assert!(
+                metrics.result().pick,
+                "layout {k}: closing {:.1} cm off at dz {:+.1} cm did not pick the cube",
+                r * 100.0,
+                dz * 100.0
+            );
         }
     }
 }

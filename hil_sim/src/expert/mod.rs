@@ -7,6 +7,8 @@
 mod pick_place;
 mod push;
 
+pub use pick_place::{GRASP_DZ, GRASP_XY};
+
 use crate::control::{Action, Gripper};
 use crate::geometry::TABLE_Z;
 use crate::scenario::{Kit, Skill};

@@ -38,6 +38,19 @@ const HELD_REACH: f64 = 0.04;
 const PLACED_DIST: f64 = 0.04;
 /// Relabelling: above the object within this horizontally, a descent may go straight down.
 const ALIGNED_XY: f64 = 0.01;
+/// Relabelling: fingers open this far (each) clear the cube's sides, so closing can grasp it.
+const GRASP_OPENING: f64 = 0.02;
+/// Relabelling: where closing grasps the object, though the expert itself closes only within
+/// 2 mm of the grasp point: up to 1.5 cm off it horizontally, from 5 mm below to 1.5 cm
+/// above it. Closing and lifting from there held the cube in every one of 24 random layouts
+/// at each probed offset (`tests/relabel.rs::closing_anywhere_in_the_grasp_region_holds`).
+/// A policy closes there and lifts the cube (a GEECO-D policy: 93 % of its closes near the
+/// cube); without this the relabeller labelled 80 % of those closes "open" and re-approach,
+/// and a fine-tune on such labels stopped grasping at all.
+pub const GRASP_XY: f64 = HELD_XY;
+pub const GRASP_DZ: [f64; 2] = [-0.005, 0.015];
+/// Relabelling: a close in progress goes on while the grip site stays this near the region.
+const GRASP_SLACK: f64 = 0.005;
 
 /// Phases, in order.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -101,11 +114,20 @@ impl PickPlace {
         let held = (centred || lifted) && (HELD_OPENING[0]..HELD_OPENING[1]).contains(&o);
         let placed = !held && horizontal(sub(t.obj, t.goal)) < PLACED_DIST;
         let grasp = [t.obj[0], t.obj[1], grip_height(t.obj)];
-        let aligned = horizontal(sub(grasp, t.ee)) < ALIGNED_XY;
+        let off = sub(t.ee, grasp);
+        let aligned = horizontal(off) < ALIGNED_XY;
+        let near_grasp = |slack: f64| {
+            horizontal(off) < GRASP_XY + slack
+                && off[2] > GRASP_DZ[0] - slack
+                && off[2] < GRASP_DZ[1] + slack
+        };
+        let graspable = !held && !placed && o > GRASP_OPENING && near_grasp(0.0);
+        // Straight above the object, below where the expert's own approach ends.
+        let above = aligned && off[2] > 0.0 && off[2] < APPROACH_HEIGHT - APPROACH_TOL;
         let consistent = match self.phase {
-            Phase::Approach => !held && !placed,
+            Phase::Approach => !held && !placed && !graspable && !above,
             Phase::Descend => !held && !placed && aligned,
-            Phase::Close { .. } => !placed && norm(sub(grasp, t.ee)) < 2.0 * ALIGNED_XY,
+            Phase::Close { .. } => !placed && near_grasp(GRASP_SLACK),
             Phase::Lift { .. } | Phase::Carry => held,
             // Letting go over the goal: the object is held, then falls.
             Phase::Release { .. } => horizontal(sub(t.ee, t.goal)) < 2.0 * CARRY_TOL,
@@ -122,7 +144,12 @@ impl PickPlace {
             }
         } else if held {
             Phase::Carry
-        } else if aligned && t.ee[2] > grasp[2] && t.ee[2] < grasp[2] + APPROACH_HEIGHT + LIFT_TOL {
+        } else if graspable {
+            Phase::Close {
+                steps: 0,
+                last_opening: o,
+            }
+        } else if above {
             Phase::Descend
         } else {
             Phase::Approach

@@ -136,11 +136,9 @@ impl Push {
         let want = (0..2).find(|&leg| (t.goal[order[leg]] - t.obj[order[leg]]).abs() > AXIS_TOL);
         let consistent = match self.phase {
             Phase::Plan => true,
-            Phase::Push { leg, dir } => {
-                let axis = self.order[leg];
-                lined_up(t, axis, dir, z, PUSH_ACROSS_TOL)
-                    && dir * (t.goal[axis] - t.obj[axis]) >= AXIS_TOL / 2.0
-            }
+            // A finished leg is left to `act`, which backs off along it before rising, as
+            // in the expert's own episodes (re-deriving here would rise straight up).
+            Phase::Push { leg, dir } => lined_up(t, self.order[leg], dir, z, PUSH_ACROSS_TOL),
             Phase::Down { leg, dir } => {
                 let axis = self.order[leg];
                 want == Some(leg)
