@@ -41,14 +41,14 @@ const ALIGNED_XY: f64 = 0.01;
 /// Relabelling: fingers open this far (each) clear the cube's sides, so closing can grasp it.
 const GRASP_OPENING: f64 = 0.02;
 /// Relabelling: where closing grasps the object, though the expert itself closes only within
-/// 2 mm of the grasp point: up to 1.5 cm off it horizontally, from 5 mm below to 1.5 cm
+/// 2 mm of the grasp point: up to 1.5 cm off it horizontally, from 5 mm below to 2 cm
 /// above it. Closing and lifting from there held the cube in every one of 24 random layouts
 /// at each probed offset (`tests/relabel.rs::closing_anywhere_in_the_grasp_region_holds`).
 /// A policy closes there and lifts the cube (a GEECO-D policy: 93 % of its closes near the
 /// cube); without this the relabeller labelled 80 % of those closes "open" and re-approach,
 /// and a fine-tune on such labels stopped grasping at all.
 pub const GRASP_XY: f64 = HELD_XY;
-pub const GRASP_DZ: [f64; 2] = [-0.005, 0.015];
+pub const GRASP_DZ: [f64; 2] = [-0.005, 0.02];
 /// Relabelling: a close in progress goes on while the grip site stays this near the region.
 const GRASP_SLACK: f64 = 0.005;
 
