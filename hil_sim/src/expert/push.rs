@@ -5,7 +5,7 @@
 //! sits where the gripper would land or in the swept path, then y first. The push itself is
 //! slowed to half speed, since at full speed the fingers bat the cube away.
 
-use super::{grip_height, norm, sub, toward};
+use super::{grip_height, horizontal, norm, sub, toward};
 use crate::control::{Action, Gripper};
 use crate::geometry::{CUBE_HALF, FINGER_HALF, FINGER_OFFSET};
 use crate::sim::Truth;
@@ -38,6 +38,13 @@ const LINE_TOL: f64 = 0.015;
 /// with 1.5 cm, 8.4 % of the labels at pushing height said rise, against 3.2 % in the
 /// expert's own demonstrations.
 const PUSH_ACROSS_TOL: f64 = 0.03;
+/// Relabelling: from a state the expert did not drive into, an axis is pushed again only when
+/// the object is this far from the goal along it (the expert's own legs start at 1.5 cm and
+/// end at 7.5 mm). A policy often ends a leg at 1.5-2.5 cm: with the expert's 1.5 cm the
+/// relabeller sent it back to redo that leg while it pushed the other one to success (on 200
+/// GEECO-F pushing episodes, 46 % of the labels at pushing height near the cube said "rise"
+/// against 2.8 % in the expert's own; success needs 5 cm).
+const REDO_TOL: f64 = 0.025;
 
 /// Phases of one leg, in order. `dir` is the sign of the push along the leg's axis, fixed when
 /// the leg starts, so the gripper never crosses to the far side of an object that overshot.
@@ -133,7 +140,10 @@ impl Push {
         }
         let z = grip_height(t.obj);
         let order = self.order;
-        let want = (0..2).find(|&leg| (t.goal[order[leg]] - t.obj[order[leg]]).abs() > AXIS_TOL);
+        let needs = |tol: f64| (0..2).find(|&leg| (t.goal[order[leg]] - t.obj[order[leg]]).abs() > tol);
+        let (want, redo) = (needs(AXIS_TOL), needs(REDO_TOL));
+        // The leg the expert would push next, or the one a relabelled state is sent to.
+        let wanted = |leg: usize| want == Some(leg) || redo == Some(leg);
         let consistent = match self.phase {
             Phase::Plan => true,
             // A finished leg is left to `act`, which backs off along it before rising, as
@@ -141,19 +151,28 @@ impl Push {
             Phase::Push { leg, dir } => lined_up(t, self.order[leg], dir, z, PUSH_ACROSS_TOL),
             Phase::Down { leg, dir } => {
                 let axis = self.order[leg];
-                want == Some(leg)
+                wanted(leg)
                     && dir == push_dir(t.obj, t.goal, axis)
                     && (t.ee[1 - axis] - t.obj[1 - axis]).abs() < LINE_TOL
                     && (dir * (t.obj[axis] - t.ee[axis]) - BEHIND).abs() < WAYPOINT_TOL + LINE_TOL
             }
-            Phase::Above { leg } => want == Some(leg) && t.ee[2] > z + CLEARANCE / 2.0,
-            Phase::Retreat { .. } => want.is_some(),
-            Phase::Done => want.is_none(),
+            Phase::Above { leg } => {
+                wanted(leg) && t.ee[2] > z + CLEARANCE / 2.0
+            }
+            // A retreat is left once the gripper is further from where it backs off to than
+            // the back-off itself: it is on its way elsewhere (a policy rises and moves on at
+            // once; pulling it back to the retreat's start would label the wrong way).
+            Phase::Retreat { leg, dir, from, .. } => {
+                let mut target = from;
+                target[self.order[leg]] -= dir * RETREAT;
+                want.is_some() && horizontal(sub(target, t.ee)) < RETREAT + WAYPOINT_TOL
+            }
+            Phase::Done => redo.is_none(),
         };
         if consistent {
             return;
         }
-        self.phase = match want {
+        self.phase = match redo {
             None => Phase::Done,
             Some(leg) => {
                 let axis = order[leg];
