@@ -243,3 +243,25 @@ fn relabelling_keeps_an_off_centre_grasp_closed() {
     assert_eq!(expert.phase_name(), "approach");
     assert_eq!(a.grip, Gripper::Open);
 }
+
+/// Where a fine-tuned policy hovered (3 cm over the cube, 1.5 cm off, fingers open) the
+/// relabelling expert must lead down onto the cube, not back up to its approach point: "up"
+/// labels beside "down" ones a centimetre away are what taught the hovering.
+#[test]
+fn relabelling_descends_onto_a_cube_hovered_over() {
+    let sim = Sim::new(Scenario::Goal2Cube2Pick).unwrap();
+    let obj = [1.25, 0.75, TABLE_Z + 0.025];
+    let hover = Truth {
+        ee: [1.25 + 0.015, 0.75, TABLE_Z + 0.055],
+        obj,
+        goal: [1.35, 0.45, TABLE_Z],
+        finger: [0.05, 0.05],
+        gripper: [1.25, 0.75, TABLE_Z + 0.18],
+        other: None,
+    };
+    let mut expert = Expert::new(sim.kit());
+    let a = expert.relabel(&hover);
+    assert_eq!(expert.phase_name(), "descend");
+    assert!(a.delta[2] < 0.0 && a.delta[0] < 0.0, "{a:?}");
+    assert_eq!(a.grip, Gripper::Open);
+}

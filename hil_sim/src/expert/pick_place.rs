@@ -36,8 +36,6 @@ const HELD_REACH: f64 = 0.04;
 /// Relabelling: an object not held this close to the goal (horizontally) counts as placed,
 /// falling or resting (inside the metric's 5 cm, so that a marginal placement is redone).
 const PLACED_DIST: f64 = 0.04;
-/// Relabelling: above the object within this horizontally, a descent may go straight down.
-const ALIGNED_XY: f64 = 0.01;
 /// Relabelling: fingers open this far (each) clear the cube's sides, so closing can grasp it.
 const GRASP_OPENING: f64 = 0.02;
 /// Relabelling: where closing grasps the object, though the expert itself closes only within
@@ -51,6 +49,15 @@ pub const GRASP_XY: f64 = HELD_XY;
 pub const GRASP_DZ: [f64; 2] = [-0.005, 0.02];
 /// Relabelling: a close in progress goes on while the grip site stays this near the region.
 const GRASP_SLACK: f64 = 0.005;
+/// Relabelling: below where the expert's approach ends and this close horizontally, the grip
+/// site goes down onto the grasp point (a straight line, which also centres it) rather than
+/// back up to the approach point. The expert's own descents start within 5 mm of it; a policy
+/// arrives 1-3 cm off, below it. With "back up" labels there (from 1 cm off) against
+/// "descend" ones (within 1 cm), an offset 64 px frames can hardly show, a GEECO-D fine-tune
+/// on beta-0 data learned to hover 2.5-4 cm over the cube, gripper open (1.8 closing steps
+/// an episode, against 40 for the policy it started from). Open fingers clear the cube
+/// descending up to 2.5 cm off (`closing_anywhere_in_the_grasp_region_holds` probes 1.5 cm).
+const DESCEND_XY: f64 = 0.02;
 
 /// Phases, in order.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -115,7 +122,7 @@ impl PickPlace {
         let placed = !held && horizontal(sub(t.obj, t.goal)) < PLACED_DIST;
         let grasp = [t.obj[0], t.obj[1], grip_height(t.obj)];
         let off = sub(t.ee, grasp);
-        let aligned = horizontal(off) < ALIGNED_XY;
+        let over = horizontal(off) < DESCEND_XY;
         let near_grasp = |slack: f64| {
             horizontal(off) < GRASP_XY + slack
                 && off[2] > GRASP_DZ[0] - slack
@@ -123,10 +130,10 @@ impl PickPlace {
         };
         let graspable = !held && !placed && o > GRASP_OPENING && near_grasp(0.0);
         // Straight above the object, below where the expert's own approach ends.
-        let above = aligned && off[2] > 0.0 && off[2] < APPROACH_HEIGHT - APPROACH_TOL;
+        let above = over && off[2] > 0.0 && off[2] < APPROACH_HEIGHT - APPROACH_TOL;
         let consistent = match self.phase {
             Phase::Approach => !held && !placed && !graspable && !above,
-            Phase::Descend => !held && !placed && aligned,
+            Phase::Descend => !held && !placed && over,
             Phase::Close { .. } => !placed && near_grasp(GRASP_SLACK),
             Phase::Lift { .. } | Phase::Carry => held,
             // Letting go over the goal: the object is held, then falls.
