@@ -133,7 +133,12 @@ impl PickPlace {
         let above = over && off[2] > 0.0 && off[2] < APPROACH_HEIGHT - APPROACH_TOL;
         let consistent = match self.phase {
             Phase::Approach => !held && !placed && !graspable && !above,
-            Phase::Descend => !held && !placed && over,
+            // Off the line the expert's own descents keep to (within 5 mm of the approach
+            // point's vertical), a graspable state closes at once; on it, the descent goes on
+            // to 2 mm as the expert's does, so relabelling leaves the demonstrations' labels.
+            Phase::Descend => {
+                !held && !placed && over && !(graspable && horizontal(off) >= APPROACH_TOL)
+            }
             Phase::Close { .. } => !placed && near_grasp(GRASP_SLACK),
             Phase::Lift { .. } | Phase::Carry => held,
             // Letting go over the goal: the object is held, then falls.
