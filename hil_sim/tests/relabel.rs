@@ -160,7 +160,7 @@ fn toward(target: [f64; 3], ee: [f64; 3], grip: Gripper) -> Action {
 }
 
 /// The relabeller closes wherever closing grasps, not only where the expert itself closes
-/// (within 2 mm of the grasp point): a policy's grasps land up to 1.5 cm off it and succeed.
+/// (within 2 mm of the grasp point): a policy's grasps land 1.5-3 cm off it and mostly succeed.
 /// At the grasp region's corners (just inside `GRASP_XY` in a random direction, at both ends
 /// of `GRASP_DZ`), reached with open fingers on 24 layouts (random cube yaw each), the
 /// relabeller must label "close" and, driving on from there, pick the cube up every time.

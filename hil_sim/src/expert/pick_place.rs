@@ -23,7 +23,7 @@ const IDLE_STEPS: u32 = 10;
 /// Relabelling: the object counts as held when the fingers are neither open nor shut on
 /// nothing and its centre is this close to the grip site (horizontally, vertically), as in
 /// the expert's own grasps...
-const HELD_XY: f64 = 0.015;
+const HELD_XY: f64 = 0.02;
 const HELD_Z: f64 = 0.02;
 const HELD_OPENING: [f64; 2] = [0.008, 0.03];
 /// ...or lifted this much above the resting centre of the tallest object (a cube; nut and
@@ -39,7 +39,7 @@ const PLACED_DIST: f64 = 0.04;
 /// Relabelling: fingers open this far (each) clear the cube's sides, so closing can grasp it.
 const GRASP_OPENING: f64 = 0.02;
 /// Relabelling: where closing grasps the object, though the expert itself closes only within
-/// 2 mm of the grasp point: up to 1.5 cm off it horizontally, from 5 mm below to 2 cm
+/// 2 mm of the grasp point: up to 2 cm off it horizontally, from 5 mm below to 2 cm
 /// above it. Closing and lifting from there held the cube in every one of 24 random layouts
 /// at each probed offset (`tests/relabel.rs::closing_anywhere_in_the_grasp_region_holds`).
 /// A policy closes there and lifts the cube (a GEECO-D policy: 93 % of its closes near the
@@ -56,7 +56,7 @@ const GRASP_SLACK: f64 = 0.005;
 /// "descend" ones (within 1 cm), an offset 64 px frames can hardly show, a GEECO-D fine-tune
 /// on beta-0 data learned to hover 2.5-4 cm over the cube, gripper open (1.8 closing steps
 /// an episode, against 40 for the policy it started from). Open fingers clear the cube
-/// descending up to 2.5 cm off (`closing_anywhere_in_the_grasp_region_holds` probes 1.5 cm).
+/// descending up to 2.5 cm off (`closing_anywhere_in_the_grasp_region_holds` probes 2 cm).
 const DESCEND_XY: f64 = 0.02;
 
 /// Phases, in order.
