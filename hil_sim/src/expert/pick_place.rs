@@ -40,11 +40,11 @@ const PLACED_DIST: f64 = 0.04;
 const GRASP_OPENING: f64 = 0.02;
 /// Relabelling: where closing grasps the object, though the expert itself closes only within
 /// 2 mm of the grasp point: up to 2 cm off it horizontally, from 5 mm below to 2 cm
-/// above it. Closing and lifting from there held the cube in every one of 24 random layouts
-/// at each probed offset (`tests/relabel.rs::closing_anywhere_in_the_grasp_region_holds`).
-/// A policy closes there and lifts the cube (a GEECO-D policy: 93 % of its closes near the
-/// cube); without this the relabeller labelled 80 % of those closes "open" and re-approach,
-/// and a fine-tune on such labels stopped grasping at all.
+/// above it. Closing and lifting from the region's corners picks the cube on each of 24
+/// random layouts (`tests/relabel.rs::closing_anywhere_in_the_grasp_region_holds`). A
+/// policy closes there and lifts the cube (a GEECO-D policy: 91.5 % of its closes near the
+/// cube, `models/scripts/label_audit.py`); the expert's own 2 mm labelled 79 % of those
+/// closes "open" and re-approach, and a fine-tune on such labels picked nothing.
 pub const GRASP_XY: f64 = HELD_XY;
 pub const GRASP_DZ: [f64; 2] = [-0.005, 0.02];
 /// Relabelling: a close in progress goes on while the grip site stays this near the region.
@@ -55,8 +55,8 @@ const GRASP_SLACK: f64 = 0.005;
 /// arrives 1-3 cm off, below it. With "back up" labels there (from 1 cm off) against
 /// "descend" ones (within 1 cm), an offset 64 px frames can hardly show, a GEECO-D fine-tune
 /// on beta-0 data learned to hover 2.5-4 cm over the cube, gripper open (1.8 closing steps
-/// an episode, against 40 for the policy it started from). Open fingers clear the cube
-/// descending up to 2.5 cm off (`closing_anywhere_in_the_grasp_region_holds` probes 2 cm).
+/// an episode, against 40 for the policy it started from). Open fingers descending 1.9 cm
+/// off still clear the cube and grasp it (`closing_anywhere_in_the_grasp_region_holds`).
 const DESCEND_XY: f64 = 0.02;
 
 /// Phases, in order.

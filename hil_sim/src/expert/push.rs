@@ -42,8 +42,8 @@ const PUSH_ACROSS_TOL: f64 = 0.03;
 /// the object is this far from the goal along it (the expert's own legs start at 1.5 cm and
 /// end at 7.5 mm). A policy often ends a leg at 1.5-2.5 cm: with the expert's 1.5 cm the
 /// relabeller sent it back to redo that leg while it pushed the other one to success (on 200
-/// GEECO-F pushing episodes, 46 % of the labels at pushing height near the cube said "rise"
-/// against 2.8 % in the expert's own; success needs 5 cm).
+/// GEECO-F pushing episodes, 51 % of the labels at pushing height near the cube said "rise"
+/// where the policy rose on 0.8 %; the expert's own: 2.8 %; success needs 5 cm).
 const REDO_TOL: f64 = 0.025;
 
 /// Phases of one leg, in order. `dir` is the sign of the push along the leg's axis, fixed when
@@ -140,8 +140,7 @@ impl Push {
         }
         let z = grip_height(t.obj);
         let order = self.order;
-        let needs = |tol: f64| (0..2).find(|&leg| (t.goal[order[leg]] - t.obj[order[leg]]).abs() > tol);
-        let (want, redo) = (needs(AXIS_TOL), needs(REDO_TOL));
+        let (want, redo) = (self.leg_off(t, 0, AXIS_TOL), self.leg_off(t, 0, REDO_TOL));
         // The leg the expert would push next, or the one a relabelled state is sent to.
         let wanted = |leg: usize| want == Some(leg) || redo == Some(leg);
         let consistent = match self.phase {
@@ -156,15 +155,12 @@ impl Push {
                     && (t.ee[1 - axis] - t.obj[1 - axis]).abs() < LINE_TOL
                     && (dir * (t.obj[axis] - t.ee[axis]) - BEHIND).abs() < WAYPOINT_TOL + LINE_TOL
             }
-            Phase::Above { leg } => {
-                wanted(leg) && t.ee[2] > z + CLEARANCE / 2.0
-            }
+            Phase::Above { leg } => wanted(leg) && t.ee[2] > z + CLEARANCE / 2.0,
             // A retreat is left once the gripper is further from where it backs off to than
             // the back-off itself: it is on its way elsewhere (a policy rises and moves on at
             // once; pulling it back to the retreat's start would label the wrong way).
             Phase::Retreat { leg, dir, from, .. } => {
-                let mut target = from;
-                target[self.order[leg]] -= dir * RETREAT;
+                let target = self.retreat_point(leg, dir, from, z);
                 want.is_some() && horizontal(sub(target, t.ee)) < RETREAT + WAYPOINT_TOL
             }
             Phase::Done => redo.is_none(),
@@ -206,7 +202,20 @@ impl Push {
 
     /// The first leg at or after `from` whose axis still needs pushing.
     fn next_leg(&self, t: &Truth, from: usize) -> Option<usize> {
-        (from..2).find(|&leg| (t.goal[self.order[leg]] - t.obj[self.order[leg]]).abs() > AXIS_TOL)
+        self.leg_off(t, from, AXIS_TOL)
+    }
+
+    /// The first leg at or after `from` whose axis has the object more than `tol` off the goal.
+    fn leg_off(&self, t: &Truth, from: usize, tol: f64) -> Option<usize> {
+        (from..2).find(|&leg| (t.goal[self.order[leg]] - t.obj[self.order[leg]]).abs() > tol)
+    }
+
+    /// Where a retreat from `from` after leg `leg` (pushed in direction `dir`) goes: backed
+    /// off along the leg's axis and up, clear of the object.
+    fn retreat_point(&self, leg: usize, dir: f64, from: [f64; 3], z: f64) -> [f64; 3] {
+        let mut p = [from[0], from[1], z + CLEARANCE];
+        p[self.order[leg]] -= dir * RETREAT;
+        p
     }
 
     /// Where the gripper lines up for a push along `axis` in direction `dir`, at height `z`.
@@ -278,8 +287,7 @@ impl Push {
                     from,
                     next,
                 } => {
-                    let mut target = [from[0], from[1], z + CLEARANCE];
-                    target[self.order[leg]] -= dir * RETREAT;
+                    let target = self.retreat_point(leg, dir, from, z);
                     if norm(sub(target, t.ee)) < WAYPOINT_TOL {
                         self.phase = Phase::Above { leg: next };
                         continue;
