@@ -90,6 +90,21 @@ def card_wall_s(card: str) -> float | None:
     return float(found.group(1)) if found else None
 
 
+def shipped_checkpoint_text(run: str, sel: dict, summary: dict) -> str | None:
+    """The line naming the shipped checkpoint where the selection took one of this run's
+    earlier steps, not its last: the run's own figures above are of its whole length."""
+    chosen = sel.get("selected", {})
+    step = chosen.get("step")
+    ours = os.path.dirname(os.path.abspath(chosen.get("checkpoint", ""))) == os.path.abspath(run)
+    if not ours or step is None or step == summary.get("step"):
+        return None
+    path = os.path.join(run, "metrics.jsonl")
+    rows = [json.loads(line) for line in open(path)] if os.path.exists(path) else []
+    at = next((r["wall_s"] for r in rows if r.get("step") == step and "wall_s" in r), None)
+    return (f"- Shipped checkpoint: step {step} of this run (the selection below)"
+            + (f", reached after {at:.0f} s of it." if at is not None else "."))
+
+
 def pct(m: dict) -> str:
     return f"{100 * m['rate']:.1f} ± {100 * m['half_width']:.1f}"
 
@@ -196,6 +211,10 @@ def main() -> None:
         if key in summary:
             v = summary[key]
             lines.append(f"- {label}: {v:.4g}" if isinstance(v, float) else f"- {label}: {v}")
+    sel = _json(os.path.join(a.run, "selection.json"))
+    shipped = shipped_checkpoint_text(a.run, sel, summary)
+    if shipped:
+        lines.append(shipped)
     wall = summary.get("wall_s_total", 0.0)
     link = cfg
     while link.get("init_from"):  # the warm-start chain, newest first
@@ -227,7 +246,6 @@ def main() -> None:
                          os.path.basename(a.onnx)[:-len(".onnx")] + "_training.png")
     training_curve(a.run, curve, f"{os.path.basename(a.onnx)}: training run {os.path.basename(a.run)}")
     lines += ["", f"![training curve](img/{os.path.basename(curve)})"]
-    sel = _json(os.path.join(a.run, "selection.json"))
     lines += ["", "## Selection", ""]
     if sel:
         order = sel["order"]

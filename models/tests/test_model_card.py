@@ -68,3 +68,21 @@ def test_dataset_ids_become_hub_style_ids():
     both = "push-64-dart6k:goal2cube2-push:r64:n6000:ab12+push-64-contact:goal2cube2-push:r64:n3000:cd34"
     assert model_card.hub_datasets(both) == ["geeco/push-64-dart6k", "geeco/push-64-contact"]
     assert model_card.hub_datasets("") == []
+
+
+def test_a_shipped_checkpoint_before_the_runs_last_is_named(tmp_path):
+    spec = importlib.util.spec_from_file_location("model_card", SCRIPT)
+    model_card = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(model_card)
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "metrics.jsonl").write_text(
+        json.dumps({"step": 4000, "loss": 0.1, "wall_s": 1766.1}) + "\n"
+        + json.dumps({"step": 8000, "loss": 0.1, "wall_s": 3120.0}) + "\n")
+    sel = {"selected": {"checkpoint": str(run / "step_4000.pt"), "step": 4000}}
+    text = model_card.shipped_checkpoint_text(str(run), sel, {"step": 8000})
+    assert text == "- Shipped checkpoint: step 4000 of this run (the selection below), reached after 1766 s of it."
+    # the run's last step, or a checkpoint of another run: nothing to add
+    assert model_card.shipped_checkpoint_text(str(run), sel, {"step": 4000}) is None
+    other = {"selected": {"checkpoint": str(tmp_path / "base.onnx"), "step": 20000}}
+    assert model_card.shipped_checkpoint_text(str(run), other, {"step": 8000}) is None
