@@ -36,16 +36,16 @@ train() {
     "$PY" -m geeco_models.train "$@" --out "$RUNS/$run" --resume --no-progress
 }
 
-# select RUN SCENARIO OUT.onnx candidates...   (60 validation trials each, both cores); the
-# selected model gets a card from its validation report, so that a later stage warm-started
-# from it counts its training time.
+# select RUN SCENARIO OUT.onnx candidates...   (60 validation trials each, or TRIALS, both
+# cores); the selected model gets a card from its validation report, so that a later stage
+# warm-started from it counts its training time.
 select_model() {
     local run="$1" scenario="$2" out="$3"; shift 3
     stage "select among $*"
     # The card is written last: without it, a selection that stopped midway runs again.
     if [ -f "${out%.onnx}.md" ]; then echo "selected before: $out"; return; fi
     "$PY" models/scripts/select_checkpoint.py --run "$RUNS/$run" --scenario "$scenario" \
-        --trials 60 --jobs 2 --out "$out" --candidates "$@"
+        --trials "${TRIALS:-60}" --jobs 2 --out "$out" --candidates "$@"
     local report
     report="$("$PY" -c 'import json, sys; print(json.load(open(sys.argv[1]))["selected"]["report"])' \
         "$RUNS/$run/selection.json")"

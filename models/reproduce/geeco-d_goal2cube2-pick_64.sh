@@ -2,21 +2,31 @@
 # Reproduces the GEECO-D pick-and-place row (64 px) from nothing: the GEECO-F pick-and-place
 # model's whole chain first (geeco-f_goal2cube2-pick_64.sh, which records the data this stage
 # uses too), then one GEECO-D run warm-started from that model's shared weights (all but psi_DYN
-# and its LSTM input columns; models/README.md, "Warm start across variants"), closed-loop
-# selection on the validation split, and the held-out table. Re-run it to continue after a stop.
+# and its LSTM input columns; models/README.md, "Warm start across variants"), a low-lr polish
+# of it, closed-loop selection on the validation split, and the held-out table. Re-run it to continue after a stop.
 source "$(dirname "${BASH_SOURCE[0]}")/common.sh"
 MODEL=geeco-d_goal2cube2-pick_64
 BASE="$RUNS/geeco-f_goal2cube2-pick_64.onnx"
 bash "$(dirname "${BASH_SOURCE[0]}")/geeco-f_goal2cube2-pick_64.sh"
 
-# GEECO-D on the 3000-episode noisy recording, from GEECO-F's weights, lr decayed.
+# 1. GEECO-D on the 3000-episode noisy recording, from GEECO-F's weights, lr decayed.
 train d-pick-64-from-f --data data/goal2cube2-pick-64-dart3k \
     --variant geeco-d --res 64 --lambda 1 --threads 1 --amp bf16 \
     --steps 20000 --lr 1e-4 --lr-decay-from 10000 --lr-final 1e-5 \
     --init-from "$BASE" --keep-every 5000 --val-every 2500
-select_model d-pick-64-from-f goal2cube2-pick "$RUNS/$MODEL.onnx" \
+select_model d-pick-64-from-f goal2cube2-pick "$RUNS/base-$MODEL.onnx" \
     step_10000.pt step_15000.pt best.pt last.pt
 
+# 2. A polish on the same data in float32 at a fifth of stage 1's first learning rate: 4000
+#    steps at 2e-5 (the shipped checkpoint), then 4000 decaying to 2e-6. Selected against
+#    stage 1 on 200 validation trials: 60 cannot tell them apart.
+train d-pick-64-polish --data data/goal2cube2-pick-64-dart3k \
+    --variant geeco-d --res 64 --lambda 1 --threads 1 --amp off \
+    --steps 8000 --lr 2e-5 --lr-decay-from 4000 --lr-final 2e-6 \
+    --init-from "$RUNS/base-$MODEL.onnx" --keep-every 4000 --val-every 2000
+TRIALS=200 select_model d-pick-64-polish goal2cube2-pick "$RUNS/$MODEL.onnx" \
+    step_4000.pt last.pt "$RUNS/base-$MODEL.onnx"
+
 evaluate "$RUNS/$MODEL.onnx" goal2cube2-pick "$RUNS/eval_$MODEL.json"
-card "$RUNS/$MODEL.onnx" "$RUNS/d-pick-64-from-f" "$RUNS/eval_$MODEL.json"
+card "$RUNS/$MODEL.onnx" "$RUNS/d-pick-64-polish" "$RUNS/eval_$MODEL.json"
 stage "done: $RUNS/$MODEL.onnx, table in $RUNS/eval_$MODEL.json"
