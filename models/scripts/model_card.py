@@ -24,7 +24,7 @@ import re
 import onnx
 from huggingface_hub import EvalResult, ModelCard, ModelCardData
 
-from geeco_models.plots import training_curve
+from geeco_models.plots import read_metrics, training_curve
 from geeco_models.train import lr_at
 
 
@@ -98,8 +98,7 @@ def shipped_checkpoint_text(run: str, sel: dict, summary: dict) -> str | None:
     ours = os.path.dirname(os.path.abspath(chosen.get("checkpoint", ""))) == os.path.abspath(run)
     if not ours or step is None or step == summary.get("step"):
         return None
-    path = os.path.join(run, "metrics.jsonl")
-    rows = [json.loads(line) for line in open(path)] if os.path.exists(path) else []
+    rows = read_metrics(run)[0] if os.path.exists(os.path.join(run, "metrics.jsonl")) else []
     at = next((r["wall_s"] for r in rows if r.get("step") == step and "wall_s" in r), None)
     return (f"- Shipped checkpoint: step {step} of this run (the selection below)"
             + (f", reached after {at:.0f} s of it." if at is not None else "."))
