@@ -32,10 +32,13 @@ pub struct LoopConfig {
     pub max_frame_age_ms: f64,
     /// Sleep between checks for a new frame, us. Bounds the added latency.
     pub poll_us: u64,
-    /// Check for the next frame without sleeping from this long before it is due (the last
-    /// frame's capture + period) until this long after, so its pick-up is not delayed by up to
-    /// `poll_us` (`release.rs`); costs up to twice this much CPU per period. 0 = off, us.
+    /// Check for the next frame without sleeping from this long before it is due (one period
+    /// after the last frame on the camera's grid), so its pick-up is not delayed by up to
+    /// `poll_us` (`release.rs`); costs this much CPU per period, us.
     pub spin_us: u64,
+    /// ... and on until this long after the due time, for a frame the camera sends late; costs
+    /// CPU only while a frame is late, us. Both 0 = no spinning.
+    pub spin_late_us: u64,
     /// Interval of the controller's status heartbeat, ms.
     pub heartbeat_ms: f64,
     /// Frames that come faster than one per this much capture time, on average, are refused
@@ -54,6 +57,7 @@ impl Default for LoopConfig {
             max_frame_age_ms: 40.0,
             poll_us: 100,
             spin_us: 0,
+            spin_late_us: 0,
             heartbeat_ms: 200.0,
             min_frame_interval_ms: 0.0,
         }
@@ -233,11 +237,12 @@ impl Config {
                 format!("must be in [1, 1000] ms, got {}", l.max_frame_age_ms),
             ));
         }
-        // Both bound a wait inside one period: at most a quarter of it.
+        // Each bounds a wait inside one period: at most a quarter of it.
         let quarter_us = (l.period_ms * 250.0) as u64;
         for (key, value, min, note) in [
             ("loop.poll_us", l.poll_us, 1, "a quarter period"),
             ("loop.spin_us", l.spin_us, 0, "a quarter period; 0 = off"),
+            ("loop.spin_late_us", l.spin_late_us, 0, "a quarter period; 0 = off"),
         ] {
             if !(min..=quarter_us).contains(&value) {
                 return Err(bad(

@@ -221,7 +221,12 @@ impl Daemon {
             steal: usize::try_from(granted.cpu).ok().and_then(StealClock::open),
             steal_at_last_tick_ns: None,
             miss_awaiting_steal: None,
-            release: ReleaseClock::new(cfg.control.poll_us, cfg.period_ns(), cfg.control.spin_us),
+            release: ReleaseClock::new(
+                cfg.control.poll_us,
+                cfg.period_ns(),
+                cfg.control.spin_us,
+                cfg.control.spin_late_us,
+            ),
             connect_faults: 0,
             system_allocations_at_start: 0,
             cfg,

@@ -26,6 +26,10 @@ const BAD: &[(&str, &[&str])] = &[
     ("bad_heartbeat.toml", &["loop.heartbeat_ms", "[10, 1000]"]),
     ("bad_spin.toml", &["loop.spin_us", "0..=10000", "20000"]),
     (
+        "bad_spin_late.toml",
+        &["loop.spin_late_us", "0..=10000", "10001"],
+    ),
+    (
         "bad_frame_interval.toml",
         &["loop.min_frame_interval_ms", "loop.period_ms = 40"],
     ),

@@ -657,12 +657,13 @@ fn a_frame_flood_is_refused_frame_by_frame() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// With `spin_us` the loop stops sleeping around the time the next frame is due; a frame on
-/// time, one late past that window and one early before it are each answered, once.
+/// With `spin_us` / `spin_late_us` the loop stops sleeping around the time the next frame is
+/// due; a frame on time, one late past that window and one early before it are each answered,
+/// once.
 #[test]
 fn frames_on_late_and_early_against_the_spin_window_are_each_answered() {
     let loop_cfg = "period_ms = 40.0\ndeadline_ms = 40.0\nmax_frame_age_ms = 1000.0\n\
-                    poll_us = 100\nspin_us = 2000\n";
+                    poll_us = 100\nspin_us = 2000\nspin_late_us = 2000\n";
     let Running {
         dir,
         daemon,
