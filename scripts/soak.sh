@@ -13,6 +13,11 @@
 #
 #   bash scripts/soak.sh [MINUTES=60] [OUT=out/soak] [CONDITIONS="quiet loaded"]
 #
+# Before the first condition, WARMUP_EPISODES (default 8, about a minute; 0 = none) run the
+# same daemon and simulator unmeasured: on a freshly booted VM the first minute's ticks lost
+# 40-130 ms each to the hypervisor (CPU steal) while the new processes touched their memory.
+# Its reports go to OUT/warmup.* and into no table.
+#
 # Needs root (SCHED_FIFO, mlockall) and the release build (scripts/demo.sh makes it).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -49,33 +54,47 @@ OLD_COMPACT=$(cat "$COMPACT" 2>/dev/null || true)
 restore() { stop_load; [ -n "$OLD_COMPACT" ] && echo "$OLD_COMPACT" > "$COMPACT" || true; }
 trap restore EXIT
 
-for cond in $CONDITIONS; do
-    echo "soak: $cond, daemon + simulator for $MINUTES min"
-    [ "$cond" = loaded ] && start_load
-    prefix="soak-$cond-$$"
-    sed "s#^report = .*#report = \"$OUT/$cond.daemon.json\"#" rt_config/default.toml > "$OUT/$cond.toml"
-    target/release/geeco run --config "$OUT/$cond.toml" --model "$MODEL" --prefix "$prefix" \
-        2> "$OUT/$cond.daemon.log" &
-    daemon=$!
+# run NAME EPISODES [cyclictest]: the daemon against the simulator for EPISODES episodes,
+# writing OUT/NAME.*; with "cyclictest", beside it on both cores for the whole run.
+run() {
+    local name="$1" episodes="$2" with_cyclictest="${3:-}"
+    local prefix="soak-$name-$$"
+    sed "s#^report = .*#report = \"$OUT/$name.daemon.json\"#" rt_config/default.toml > "$OUT/$name.toml"
+    target/release/geeco run --config "$OUT/$name.toml" --model "$MODEL" --prefix "$prefix" \
+        2> "$OUT/$name.daemon.log" &
+    local daemon=$!
     # Each core: one cyclictest at the loop's 40 ms (percentiles that compare with the daemon's)
     # and one every 1 ms (sees every stall over 1 ms). cyclictest -h runs all threads of one
     # process at one interval, hence two processes.
-    cyclic=()
-    for spec in "$CPU 81 cyclictest" "$SIM_CPU $((SIM_PRIORITY + 1)) cyclictest-sim"; do
-        read -r cpu prio name <<<"$spec"
-        for interval in 40000 1000; do
-            suffix=$([ "$interval" = 1000 ] && echo -1ms || true)
-            cyclictest -m -q -p "$prio" -a "$cpu" -t 1 -i "$interval" -D "${MINUTES}m" \
-                -h 200000 > "$OUT/$cond.$name$suffix.txt" &
-            cyclic+=($!)
+    local cyclic=()
+    if [ -n "$with_cyclictest" ]; then
+        for spec in "$CPU 81 cyclictest" "$SIM_CPU $((SIM_PRIORITY + 1)) cyclictest-sim"; do
+            read -r cpu prio tool <<<"$spec"
+            for interval in 40000 1000; do
+                suffix=$([ "$interval" = 1000 ] && echo -1ms || true)
+                cyclictest -m -q -p "$prio" -a "$cpu" -t 1 -i "$interval" -D "${MINUTES}m" \
+                    -h 200000 > "$OUT/$name.$tool$suffix.txt" &
+                cyclic+=($!)
+            done
         done
-    done
+    fi
     sleep 2  # the daemon's warm-up and cyclictest's set-up done before the first frame
     chrt -f "$SIM_PRIORITY" taskset -c "$SIM_CPU" target/release/hil_sim serve --scenario goal2cube2-pick --mode realtime --prefix "$prefix" \
-        --episodes "$EPISODES" --steps 200 --seed 7 --report "$OUT/$cond.serve.json" \
-        > "$OUT/$cond.serve.txt" 2> "$OUT/$cond.serve.log" || true
+        --episodes "$episodes" --steps 200 --seed 7 --report "$OUT/$name.serve.json" \
+        > "$OUT/$name.serve.txt" 2> "$OUT/$name.serve.log" || true
     kill -TERM "$daemon"; wait "$daemon" || true
-    wait "${cyclic[@]}" || true
+    [ ${#cyclic[@]} -eq 0 ] || wait "${cyclic[@]}" || true
+}
+
+WARMUP_EPISODES="${WARMUP_EPISODES:-8}"
+if [ "$WARMUP_EPISODES" -gt 0 ]; then
+    echo "soak: warm-up, $WARMUP_EPISODES episodes unmeasured"
+    run warmup "$WARMUP_EPISODES"
+fi
+for cond in $CONDITIONS; do
+    echo "soak: $cond, daemon + simulator for $MINUTES min"
+    [ "$cond" = loaded ] && start_load
+    run "$cond" "$EPISODES" cyclictest
     stop_load
 done
 
