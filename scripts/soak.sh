@@ -14,9 +14,9 @@
 #   bash scripts/soak.sh [MINUTES=60] [OUT=out/soak] [CONDITIONS="quiet loaded"]
 #
 # Before the first condition, WARMUP_EPISODES (default 8, about a minute; 0 = none) run the
-# same daemon and simulator unmeasured: on a freshly booted VM the first minute's ticks lost
-# 40-130 ms each to the hypervisor (CPU steal) while the new processes touched their memory.
-# Its reports go to OUT/warmup.* and into no table.
+# same daemon and simulator unmeasured: in earlier hours the misses clustered in the first
+# minute, while the processes started (docs/realtime.md). Its reports go to OUT/warmup.* and
+# into no table.
 #
 # Needs root (SCHED_FIFO, mlockall) and the release build (scripts/demo.sh makes it).
 set -euo pipefail
