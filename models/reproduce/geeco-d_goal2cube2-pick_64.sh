@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # Reproduces the GEECO-D pick-and-place row (64 px) from nothing: the GEECO-F pick-and-place
 # model's whole chain first (geeco-f_goal2cube2-pick_64.sh, which records the data this stage
-# uses too), then one GEECO-D run warm-started from that model's shared weights (all but psi_DYN
-# and its LSTM input columns; models/README.md, "Warm start across variants"), a low-lr polish
-# of it, closed-loop selection on the validation split, and the held-out table. Re-run it to continue after a stop.
+# uses too), then one GEECO-D run warm-started from the shared weights (all but psi_DYN and its
+# LSTM input columns; models/README.md, "Warm start across variants") of that chain's stage 3,
+# GEECO-F before its own polish, as the shipped GEECO-D was; then a low-lr polish, closed-loop
+# selection on the validation split, and the held-out table. Re-run it to continue after a stop.
 source "$(dirname "${BASH_SOURCE[0]}")/common.sh"
 MODEL=geeco-d_goal2cube2-pick_64
-BASE="$RUNS/geeco-f_goal2cube2-pick_64.onnx"
+BASE="$RUNS/base2-geeco-f_goal2cube2-pick_64.onnx"   # GEECO-F before its polish, as shipped
 bash "$(dirname "${BASH_SOURCE[0]}")/geeco-f_goal2cube2-pick_64.sh"
 
 # 1. GEECO-D on the 3000-episode noisy recording, from GEECO-F's weights, lr decayed.

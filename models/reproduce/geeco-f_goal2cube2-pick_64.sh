@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Reproduces models/geeco-f_goal2cube2-pick_64.onnx from nothing: three recordings, a training
-# chain of three warm-started runs, closed-loop selection on the validation split after each
-# shipped stage, and the held-out table. The shipped chain trained for 261 min in all on this
-# project's 2-core machine (its card); recording 5000 episodes (3000 took 20 min) and the
+# chain of three warm-started runs and a low-lr polish, closed-loop selection on the validation
+# split after each shipped stage, and the held-out table. The shipped chain trained for 283 min
+# in all on this project's 2-core machine (its card); recording 5000 episodes (3000 took 20 min) and the
 # selections add about an hour and a half. Re-run it to continue after a stop.
 #
 # The shipped chain stopped some runs early by wall time (train --max-minutes) across session
@@ -33,10 +33,18 @@ train f-pick-64-dart3k --data data/goal2cube2-pick-64-dart3k "${F64[@]}" --amp b
     --steps 19500 --lr 1e-4 --lr-decay-from 9500 --lr-final 1e-5 \
     --init-from "$RUNS/base-$MODEL.onnx" \
     --keep-every 4000 --val-every 2000
-select_model f-pick-64-dart3k goal2cube2-pick "$RUNS/$MODEL.onnx" \
+select_model f-pick-64-dart3k goal2cube2-pick "$RUNS/base2-$MODEL.onnx" \
     step_12000.pt step_16000.pt last.pt "$RUNS/base-$MODEL.onnx"
 
+# 4. A polish on the same data in float32 at a fifth of stage 3's first learning rate, held for
+#    4000 steps (GEECO-D's recipe; RESULTS.md, "A low-lr polish"), selected against stage 3 on
+#    200 validation trials.
+train f-pick-64-polish --data data/goal2cube2-pick-64-dart3k "${F64[@]}" --threads 1 --amp off \
+    --steps 4000 --lr 2e-5 --init-from "$RUNS/base2-$MODEL.onnx" --keep-every 2000 --val-every 2000
+TRIALS=200 select_model f-pick-64-polish goal2cube2-pick "$RUNS/$MODEL.onnx" \
+    step_4000.pt "$RUNS/base2-$MODEL.onnx"
+
 evaluate "$RUNS/$MODEL.onnx" goal2cube2-pick "$RUNS/eval_$MODEL.json"
-card "$RUNS/$MODEL.onnx" "$RUNS/f-pick-64-dart3k" "$RUNS/eval_$MODEL.json"
+card "$RUNS/$MODEL.onnx" "$RUNS/f-pick-64-polish" "$RUNS/eval_$MODEL.json"
 stage "done: $RUNS/$MODEL.onnx, table in $RUNS/eval_$MODEL.json" \
     "(shipped: models/reports/eval_$MODEL.json)"
