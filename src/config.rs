@@ -37,7 +37,8 @@ pub struct LoopConfig {
     /// `poll_us` (`release.rs`); costs this much CPU per period, us.
     pub spin_us: u64,
     /// ... and on until this long after the due time, for a frame the camera sends late; costs
-    /// CPU only while a frame is late, us. Both 0 = no spinning.
+    /// CPU only while a frame is late (or in transit past its capture time), us. Both 0 = no
+    /// spinning.
     pub spin_late_us: u64,
     /// Interval of the controller's status heartbeat, ms.
     pub heartbeat_ms: f64,

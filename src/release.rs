@@ -123,6 +123,17 @@ mod tests {
     }
 
     #[test]
+    fn an_on_time_frame_between_two_late_ones_lets_each_keep_the_grid() {
+        let mut r = ReleaseClock::new(100, 40 * MS, 200, 2000);
+        r.frame_taken(1000 * MS);
+        r.frame_taken(1041 * MS); // late: the grid stays at 1080 ms
+        r.frame_taken(1080 * MS); // on time
+        r.frame_taken(1121 * MS); // late again, not twice in a row: the grid stays at 1160 ms
+        assert_eq!(r.wait(1160 * MS - 200 * US), Duration::ZERO);
+        assert_eq!(r.wait(1160 * MS - 300 * US), Duration::from_micros(100));
+    }
+
+    #[test]
     fn late_inside_the_lead_window_follows_the_camera() {
         let mut r = ReleaseClock::new(100, 40 * MS, 200, 2000);
         r.frame_taken(1000 * MS);

@@ -671,7 +671,8 @@ fn frames_on_late_and_early_against_the_spin_window_are_each_answered() {
         bus: _bus,
     } = start_running("spin", loop_cfg);
     // Gaps before each frame: the first sets the due time; then on time, late by 25 ms (past
-    // the 2 ms window), early by 30 ms (before it), and on time again.
+    // the 2 ms window, and over half a period: the grid re-anchors), early by 30 ms (before the
+    // window), and on time again.
     let gaps_ms = [0u64, 40, 65, 10, 40];
     let mut next = Instant::now();
     for (step, gap) in gaps_ms.iter().enumerate() {
