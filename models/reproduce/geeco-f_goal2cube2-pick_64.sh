@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reproduces models/geeco-f_goal2cube2-pick_64.onnx from nothing: three recordings, a training
 # chain of three warm-started runs and a low-lr polish, closed-loop selection on the validation
-# split after each shipped stage, and the held-out table. The shipped chain trained for 283 min
+# split after each shipped stage, and the held-out table. The shipped chain trained for 284 min
 # in all on this project's 2-core machine (its card); recording 5000 episodes (3000 took 20 min) and the
 # selections add about an hour and a half. Re-run it to continue after a stop.
 #
