@@ -2,11 +2,12 @@
 
     .venv/bin/python scripts/soak_report.py OUT MINUTES CONDITION...
 
-For each condition: the daemon's JSON report (OUT/COND.daemon.json) and cyclictest's histogram
-output on the daemon's core and on the camera's, woken every 40 ms (OUT/COND.cyclictest.txt,
-OUT/COND.cyclictest-sim.txt) and every 1 ms (the same with -1ms before .txt; only their max is
-shown, as the 40 ms percentiles are the ones that compare with the loop's). Needs the reports of
-this version of the daemon (with `misses`, `faulting_ticks` and `connect_page_faults`). Writes OUT/soak.md (a Markdown table) and OUT/soak_latency.png
+For each condition: the daemon's JSON report (OUT/COND.daemon.json), the simulator's
+(OUT/COND.serve.json), and cyclictest's histogram output on the daemon's core and on the
+camera's, woken every 40 ms (OUT/COND.cyclictest.txt, OUT/COND.cyclictest-sim.txt) and every
+1 ms (the same with -1ms before .txt; only their max is shown, as the 40 ms percentiles are the
+ones that compare with the loop's). Needs the reports of this version of the daemon (with
+`misses`, `faulting_ticks` and `connect_page_faults`). Writes OUT/soak.md (a Markdown table) and OUT/soak_latency.png
 (capture-to-command latency per condition, with cyclictest's wake-up latency on the daemon's
 core beside it, both on a log count axis). Below the table, each missed tick as the daemon
 itemised it: its wall time against the CPU time the control thread got, so a miss from a stalled
@@ -48,14 +49,27 @@ def cyclictest(path: str) -> dict:
     return {"hist": hist, "max_ms": mx / 1000, "p999_ms": p999 / 1000, "n": total}
 
 
-def row(cond: str, d: dict, c: dict, cs: dict, c1: dict, cs1: dict, minutes: float) -> str:
+def robot_side(d: dict, serve: dict) -> str:
+    """Frames the daemon rejected, and steps at which the robot had no command answering the
+    current frame by its own deadline (`missing`: it held the last one) or got one late: what a
+    stall of either process costs the robot, which the daemon's deadline misses alone do not
+    show (a robot whose own core stalls past its step deadline counts a step as missing while
+    the daemon missed nothing)."""
+    rejected = sum(d["counters"]["rejected_frames"].values())
+    missing = sum(e["missing"] for e in serve["episodes"])
+    late = sum(e["late"] for e in serve["episodes"])
+    return f"{rejected} / {missing} / {late}"
+
+
+def row(cond: str, d: dict, serve: dict, c: dict, cs: dict, c1: dict, cs1: dict,
+        minutes: float) -> str:
     lat, jit, wake, mem = d["latency_ms"], d["release_jitter_ms"], d["wake_ms"], d["tick_memory"]
     return (f"| {cond} | {d['ticks']} | {d['deadline_misses']} "
             f"| {d['deadline_misses'] * 60 / minutes:.1f} "
             f"| {lat['p50']:.2f} / {lat['p99']:.2f} / {lat['p999']:.2f} / {lat['max']:.2f} "
             f"| {jit['p999']:.2f} / {jit['max']:.2f} | {wake['p999']:.2f} / {wake['max']:.2f} "
             f"| {mem['system_allocations']} alloc, {mem['page_faults_minor']} / "
-            f"{mem['page_faults_major']} faults "
+            f"{mem['page_faults_major']} faults | {robot_side(d, serve)} "
             f"| {c['p999_ms']:.2f} / {c['max_ms']:.2f} / {c1['max_ms']:.2f} "
             f"| {cs['p999_ms']:.2f} / {cs['max_ms']:.2f} / {cs1['max_ms']:.2f} |")
 
@@ -106,11 +120,12 @@ def host() -> str:
 def main(out: str, minutes: float, conditions: list[str]) -> None:
     rows = ["| condition | ticks | misses | misses / h | latency p50 / p99 / p99.9 / max (ms) "
             "| release jitter p99.9 / max (ms) | wake p99.9 / max (ms) | tick memory "
+            "| frames rejected / robot steps without a current command / late commands "
             "| cyclictest, daemon's core: p99.9 / max every 40 ms, max every 1 ms (ms) "
             "| cyclictest, camera's core: the same (ms) |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     missed: list[str] = []
-    fig, axes = plt.subplots(1, len(conditions), figsize=(6 * len(conditions), 4.2), dpi=100,
+    fig, axes = plt.subplots(1, len(conditions), figsize=(max(8, 6 * len(conditions)), 4.2), dpi=100,
                              sharey=True, layout="constrained", squeeze=False)
     for ax, cond in zip(axes[0], conditions):
         d = json.load(open(f"{out}/{cond}.daemon.json"))
@@ -118,7 +133,8 @@ def main(out: str, minutes: float, conditions: list[str]) -> None:
         cs = cyclictest(f"{out}/{cond}.cyclictest-sim.txt")
         c1 = cyclictest(f"{out}/{cond}.cyclictest-1ms.txt")
         cs1 = cyclictest(f"{out}/{cond}.cyclictest-sim-1ms.txt")
-        rows.append(row(cond, d, c, cs, c1, cs1, minutes))
+        serve = json.load(open(f"{out}/{cond}.serve.json"))
+        rows.append(row(cond, d, serve, c, cs, c1, cs1, minutes))
         missed.extend(misses(cond, d))
         xs, ns = zip(*d["latency_histogram"])
         # One line per non-empty bucket: the tails are single samples far apart.
