@@ -7,9 +7,9 @@ For each condition: the daemon's JSON report (OUT/COND.daemon.json), the simulat
 camera's, woken every 40 ms (OUT/COND.cyclictest.txt, OUT/COND.cyclictest-sim.txt) and every
 1 ms (the same with -1ms before .txt; only their max is shown, as the 40 ms percentiles are the
 ones that compare with the loop's). Needs the reports of this version of the daemon (with
-`misses`, `faulting_ticks` and `connect_page_faults`). Writes OUT/soak.md (a Markdown table) and OUT/soak_latency.png
-(capture-to-command latency per condition, with cyclictest's wake-up latency on the daemon's
-core beside it, both on a log count axis). Below the table, each missed tick as the daemon
+`misses`, `faulting_ticks` and `connect_page_faults`). Writes OUT/soak.md (a Markdown table)
+and OUT/soak_latency.png (capture-to-command latency per condition, with cyclictest's wake-up
+latency on the daemon's core beside it, both on a log count axis). Below the table, each missed tick as the daemon
 itemised it: its wall time against the CPU time the control thread got, so a miss from a stalled
 or preempted thread is told apart from one whose own work ran late.
 """
@@ -125,8 +125,9 @@ def main(out: str, minutes: float, conditions: list[str]) -> None:
             "| cyclictest, camera's core: the same (ms) |",
             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     missed: list[str] = []
-    fig, axes = plt.subplots(1, len(conditions), figsize=(max(8, 6 * len(conditions)), 4.2), dpi=100,
-                             sharey=True, layout="constrained", squeeze=False)
+    # At least 8 in wide: one condition's panel is too narrow for the title.
+    fig, axes = plt.subplots(1, len(conditions), figsize=(max(8, 6 * len(conditions)), 4.2),
+                             dpi=100, sharey=True, layout="constrained", squeeze=False)
     for ax, cond in zip(axes[0], conditions):
         d = json.load(open(f"{out}/{cond}.daemon.json"))
         c = cyclictest(f"{out}/{cond}.cyclictest.txt")
