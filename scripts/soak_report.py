@@ -9,9 +9,9 @@ camera's, woken every 40 ms (OUT/COND.cyclictest.txt, OUT/COND.cyclictest-sim.tx
 ones that compare with the loop's). Needs the reports of this version of the daemon (with
 `misses`, `faulting_ticks` and `connect_page_faults`). Writes OUT/soak.md (a Markdown table)
 and OUT/soak_latency.png (capture-to-command latency per condition, with cyclictest's wake-up
-latency on the daemon's core beside it, both on a log count axis). Below the table, each missed tick as the daemon
-itemised it: its wall time against the CPU time the control thread got, so a miss from a stalled
-or preempted thread is told apart from one whose own work ran late.
+latency on the daemon's core beside it, both on a log count axis). Below the table, each missed
+tick as the daemon itemised it: its wall time against the CPU time the control thread got, so a
+miss from a stalled or preempted thread is told apart from one whose own work ran late.
 """
 
 from __future__ import annotations
