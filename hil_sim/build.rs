@@ -1,6 +1,11 @@
 //! Adds a runtime search path (rpath) to the MuJoCo shared library, so `hil_sim` and its tests
 //! run without `LD_LIBRARY_PATH`: mujoco-rs links `libmujoco.so` but does not tell the dynamic
 //! loader where to find it at run time.
+//!
+//! The copy the build saw comes first. Two `$ORIGIN`-relative entries follow, for the same
+//! checkout's `.mujoco/lib` seen from `target/<profile>/` (binaries) and from
+//! `target/<profile>/deps/` (test binaries): a checkout that is moved, or whose `target/` was
+//! last linked from another checkout sharing it, still finds its own copy.
 include!("mujoco_lib_dir.rs");
 
 fn main() {
@@ -12,4 +17,7 @@ fn main() {
         );
     }
     println!("cargo:rustc-link-arg=-Wl,-rpath,{}", dir.display());
+    for up in ["../..", "../../.."] {
+        println!("cargo:rustc-link-arg=-Wl,-rpath,$ORIGIN/{up}/.mujoco/lib");
+    }
 }
