@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Reproduces models/geeco-f_goal2cube2-push_64.onnx from nothing: the pick-and-place model's
-# first stage as the warm start, four push recordings, three warm-started push runs with
+# first stage as the warm start, four push recordings, four warm-started push runs with
 # closed-loop selection on the validation split after each, and the held-out table. The shipped
 # chain trained for 327 min in all on this project's 2-core machine (its card); recording
 # 11000 episodes (3000 took 20 min) and the selections add about two and a half hours. Re-run
@@ -51,10 +51,19 @@ train f-push-64-dart6k-contact --data data/goal2cube2-push-64-dart6k \
     data/goal2cube2-push-64-dart3k-contact "${F64[@]}" --amp bf16 --steps 20000 --lr 1e-4 \
     --lr-decay-from 10000 --lr-final 1e-5 --init-from "$RUNS/base2-$MODEL.onnx" \
     --keep-every 4000 --val-every 2000
-select_model f-push-64-dart6k-contact goal2cube2-push "$RUNS/$MODEL.onnx" \
+select_model f-push-64-dart6k-contact goal2cube2-push "$RUNS/base3-$MODEL.onnx" \
     step_12000.pt step_16000.pt last.pt "$RUNS/base2-$MODEL.onnx"
 
+# 5. The same 9000 episodes and the same schedule once more, from stage 4's model; selected on
+#    200 validation tasks (60 cannot tell these models apart).
+train f-push-64-stage5 --data data/goal2cube2-push-64-dart6k \
+    data/goal2cube2-push-64-dart3k-contact "${F64[@]}" --amp bf16 --steps 20000 --lr 1e-4 \
+    --lr-decay-from 10000 --lr-final 1e-5 --init-from "$RUNS/base3-$MODEL.onnx" \
+    --keep-every 4000 --val-every 2000
+TRIALS=200 select_model f-push-64-stage5 goal2cube2-push "$RUNS/$MODEL.onnx" \
+    last.pt step_16000.pt "$RUNS/base3-$MODEL.onnx"
+
 evaluate "$RUNS/$MODEL.onnx" goal2cube2-push "$RUNS/eval_$MODEL.json"
-card "$RUNS/$MODEL.onnx" "$RUNS/f-push-64-dart6k-contact" "$RUNS/eval_$MODEL.json"
+card "$RUNS/$MODEL.onnx" "$RUNS/f-push-64-stage5" "$RUNS/eval_$MODEL.json"
 stage "done: $RUNS/$MODEL.onnx, table in $RUNS/eval_$MODEL.json" \
     "(shipped: models/reports/eval_$MODEL.json)"
