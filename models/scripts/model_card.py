@@ -258,7 +258,8 @@ def main() -> None:
         for c in sel["candidates"]:
             mark = " (selected)" if c["checkpoint"] == sel["selected"]["checkpoint"] else ""
             lines.append(f"| {candidate_name(c['checkpoint'], a.run)}{mark} | {c['step']} | "
-                         + " | ".join(f"{100 * c[m]:.0f} %" for m in order) + " |")
+                         # one decimal: 200 trials resolve half a percent, and ties matter
+                         + " | ".join(f"{100 * c[m]:.1f} %" for m in order) + " |")
     else:
         lines.append(f"{cfg.get('selection')}.")
     lines += ["", "## Closed-loop success (hil_sim eval)", ""]
