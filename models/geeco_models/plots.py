@@ -7,6 +7,10 @@ The training curve reads the run's ``metrics.jsonl`` (one JSON record per logged
 the trend through the noise of small batches, and the validation action loss at each
 validation, against the gradient step; the learning rate on a second axis. The DAgger curve
 (``dagger_curve``, drawn by ``models/scripts/dagger.py``) is validation success against iteration.
+The wall-time comparison (``--compare RUN ...``) puts several runs' validation action loss on
+one axis of training minutes, for runs whose steps cost differently (64 against 128 px).
+
+    python -m geeco_models.plots --compare RUN_A RUN_B --out compare.png [--title TEXT]
 """
 
 from __future__ import annotations
@@ -89,6 +93,46 @@ def training_curve(run: str, out: str, title: str | None = None) -> str:
     return out
 
 
+def cumulative_wall_s(train: list[dict]) -> np.ndarray:
+    """Training seconds at each record; ``wall_s`` restarts at a resume, so the earlier
+    invocations' totals are added."""
+    out, offset, prev = [], 0.0, 0.0
+    for r in train:
+        w = float(r.get("wall_s", 0.0))
+        if w < prev:  # a resumed invocation starts its clock again
+            offset += prev
+        prev = w
+        out.append(offset + w)
+    return np.array(out)
+
+
+def wall_time_comparison(runs: list[str], out: str, title: str | None = None) -> str:
+    """Each run's validation action loss against its training minutes, on one chart; returns
+    ``out``. A validation record is placed at the wall time of the last training record at or
+    before its step."""
+    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=100, layout="constrained")
+    for run in runs:
+        train, val = read_metrics(run)
+        if not val:
+            raise ValueError(f"{run}/metrics.jsonl: no validation records to compare")
+        steps = np.array([r["step"] for r in train])
+        minutes = cumulative_wall_s(train) / 60
+        at = np.clip(np.searchsorted(steps, [v["step"] for v in val], side="right") - 1, 0, None)
+        ax.plot(minutes[at], [v["action"] for v in val], "o-", lw=1.6, ms=4,
+                label=f"{os.path.basename(os.path.abspath(run))} (to step {steps[-1]})")
+    ax.set_yscale("log")
+    ax.set_xlabel("training wall time (min)")
+    ax.set_ylabel("validation action loss (log scale)")
+    ax.grid(True, which="both", alpha=0.3)
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=2, fontsize=8, frameon=False)
+    ax.set_title(title or "validation action loss against training time")
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
 def dagger_curve(records: list[dict], metrics: tuple[str, ...], out: str, title: str) -> str:
     """Validation success against DAgger iteration (``models/scripts/dagger.py``'s records):
     per metric, the policy kept after each iteration as a line and each iteration's fine-tune as
@@ -119,12 +163,18 @@ def dagger_curve(records: list[dict], metrics: tuple[str, ...], out: str, title:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m geeco_models.plots", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--run", required=True, help="training run folder (metrics.jsonl)")
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--run", help="training run folder (metrics.jsonl)")
+    which.add_argument("--compare", nargs="+", metavar="RUN",
+                       help="runs whose validation loss to draw against training minutes")
     p.add_argument("--out", required=True, help="PNG to write")
     p.add_argument("--title")
     a = p.parse_args(argv)
     try:
-        print(training_curve(a.run, a.out, a.title))
+        if a.compare:
+            print(wall_time_comparison(a.compare, a.out, a.title))
+        else:
+            print(training_curve(a.run, a.out, a.title))
     except (OSError, ValueError) as e:
         raise SystemExit(str(e)) from e
     return 0

@@ -53,6 +53,29 @@ def test_training_curve_is_drawn_from_metrics_jsonl(tmp_path):
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
 
 
+def test_wall_time_comparison_counts_the_time_before_a_resume(tmp_path):
+    train = [{"wall_s": w} for w in (10.0, 20.0, 5.0, 15.0)]  # resumed after the second
+    assert list(plots.cumulative_wall_s(train)) == [10.0, 20.0, 25.0, 35.0]
+    runs = []
+    for name, s_per_step in (("fast", 1.0), ("slow", 4.0)):
+        run = tmp_path / name
+        run.mkdir()
+        with open(run / "metrics.jsonl", "w") as f:
+            for step in range(20, 201, 20):
+                f.write(json.dumps({"step": step, "loss": 1.0 / step,
+                                    "wall_s": s_per_step * step}) + "\n")
+                if step % 100 == 0:
+                    f.write(json.dumps({"val": {"step": step, "action": 1.0 / step}}) + "\n")
+        runs.append(str(run))
+    out = plots.wall_time_comparison(runs, str(tmp_path / "compare.png"))
+    with open(out, "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+    (tmp_path / "noval").mkdir()
+    (tmp_path / "noval" / "metrics.jsonl").write_text(json.dumps({"step": 1, "loss": 1.0}) + "\n")
+    with pytest.raises(ValueError, match="no validation records"):
+        plots.wall_time_comparison([str(tmp_path / "noval")], str(tmp_path / "x.png"))
+
+
 def test_a_run_without_metrics_is_named(tmp_path):
     with pytest.raises(FileNotFoundError, match="metrics.jsonl"):
         plots.read_metrics(str(tmp_path))
