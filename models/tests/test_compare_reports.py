@@ -1,0 +1,47 @@
+"""models/scripts/compare_reports.py: task-by-task counts, McNemar's statistics, and the refusal
+of reports whose trials are not the same tasks."""
+import importlib.util
+import json
+import os
+
+import pytest
+
+SCRIPT = os.path.join(os.path.dirname(__file__), "..", "scripts", "compare_reports.py")
+spec = importlib.util.spec_from_file_location("compare_reports", SCRIPT)
+cr = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(cr)
+
+
+def report(goals, seed_offset=0):
+    eps = [{"trial": i, "dataset_index": i, "seed": 100 + i + seed_offset,
+            "task": {"object": 0, "goal": 1}, "result": {"reach": True, "pick": False, "goal": g}}
+           for i, g in enumerate(goals)]
+    return {"scenario": "goal2cube2-push", "split": "test", "seed": 7, "steps": 200,
+            "metrics": {"push": {}, "reach": {}}, "episodes": eps}
+
+
+def test_discordant_pairs_and_mcnemar():
+    a = report([True] * 6 + [False] * 2 + [True] * 2)
+    b = report([False] * 6 + [True] * 2 + [True] * 2)
+    r = cr.compare(a, b)["metrics"]
+    assert (r["push"]["a"], r["push"]["b"], r["push"]["only_a"], r["push"]["only_b"]) == (8, 4, 6, 2)
+    assert r["push"]["chi2"] == pytest.approx(2.0)
+    assert r["push"]["p_exact"] == pytest.approx(2 * (1 + 8 + 28) / 256)  # P(X <= 2), n = 8
+    assert r["reach"]["only_a"] == r["reach"]["only_b"] == 0 and r["reach"]["p_exact"] == 1.0
+
+
+def test_first_n_trials_and_unpaired_reports_are_refused(tmp_path):
+    long, short = report([True] * 10), report([False] * 4)
+    assert cr.compare(long, short)["trials"] == 4
+    assert cr.compare(long, short, first=3)["metrics"]["push"]["only_a"] == 3
+    with pytest.raises(ValueError, match="--first 5"):
+        cr.compare(long, short, first=5)
+    with pytest.raises(ValueError, match="not paired"):
+        cr.compare(long, report([True] * 10, seed_offset=1))
+    other = report([True] * 10)
+    other["split"] = "val"
+    with pytest.raises(ValueError, match="differ in split"):
+        cr.compare(long, other)
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    assert cr.main([str(bad), str(bad)]) == 2
