@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Reproduces models/geeco-f_goal2cube2-push_64.onnx from nothing: the pick-and-place model's
-# first stage as the warm start, four push recordings, four warm-started push runs with
+# first stage as the warm start, four push recordings, five warm-started push runs with
 # closed-loop selection on the validation split after each, and the held-out table. The shipped
 # chain trained for 378 min in all on this project's 2-core machine (its card); recording
 # 11000 episodes (3000 took 20 min) and the selections add about two and a half hours. Re-run
@@ -60,10 +60,18 @@ train f-push-64-stage5 --data data/goal2cube2-push-64-dart6k \
     data/goal2cube2-push-64-dart3k-contact "${F64[@]}" --amp bf16 --steps 20000 --lr 1e-4 \
     --lr-decay-from 10000 --lr-final 1e-5 --init-from "$RUNS/base3-$MODEL.onnx" \
     --keep-every 4000 --val-every 2000
-TRIALS=200 select_model f-push-64-stage5 goal2cube2-push "$RUNS/$MODEL.onnx" \
+TRIALS=200 select_model f-push-64-stage5 goal2cube2-push "$RUNS/base4-$MODEL.onnx" \
     last.pt step_16000.pt "$RUNS/base3-$MODEL.onnx"
 
+# 6. Once more, from stage 5's model.
+train f-push-64-stage6 --data data/goal2cube2-push-64-dart6k \
+    data/goal2cube2-push-64-dart3k-contact "${F64[@]}" --amp bf16 --steps 20000 --lr 1e-4 \
+    --lr-decay-from 10000 --lr-final 1e-5 --init-from "$RUNS/base4-$MODEL.onnx" \
+    --keep-every 4000 --val-every 2000
+TRIALS=200 select_model f-push-64-stage6 goal2cube2-push "$RUNS/$MODEL.onnx" \
+    last.pt step_16000.pt "$RUNS/base4-$MODEL.onnx"
+
 evaluate "$RUNS/$MODEL.onnx" goal2cube2-push "$RUNS/eval_$MODEL.json"
-card "$RUNS/$MODEL.onnx" "$RUNS/f-push-64-stage5" "$RUNS/eval_$MODEL.json"
+card "$RUNS/$MODEL.onnx" "$RUNS/f-push-64-stage6" "$RUNS/eval_$MODEL.json"
 stage "done: $RUNS/$MODEL.onnx, table in $RUNS/eval_$MODEL.json" \
     "(shipped: models/reports/eval_$MODEL.json)"
