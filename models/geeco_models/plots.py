@@ -7,10 +7,13 @@ The training curve reads the run's ``metrics.jsonl`` (one JSON record per logged
 the trend through the noise of small batches, and the validation action loss at each
 validation, against the gradient step; the learning rate on a second axis. The DAgger curve
 (``dagger_curve``, drawn by ``models/scripts/dagger.py``) is validation success against iteration.
+The stage curve (``--stages JSON``) is closed-loop success against the stage of a warm-start
+chain, one line per evaluation (validation, test), each point with its 95 % Wilson interval.
 The wall-time comparison (``--compare RUN ...``) puts several runs' validation action loss on
 one axis of training minutes, for runs whose steps cost differently (64 against 128 px).
 
     python -m geeco_models.plots --compare RUN_A RUN_B --out compare.png [--title TEXT]
+    python -m geeco_models.plots --stages models/reports/CHAIN.json --out stages.png
 """
 
 from __future__ import annotations
@@ -133,6 +136,46 @@ def wall_time_comparison(runs: list[str], out: str, title: str | None = None) ->
     return out
 
 
+def wilson95(k: int, n: int) -> tuple[float, float]:
+    """The 95 % Wilson interval of k successes in n trials, as fractions."""
+    z = 1.959964
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return centre - half, centre + half
+
+
+def stage_curve(chain: dict, out: str) -> str:
+    """Success against stage of a warm-start chain (``chain``: ``title``, ``metric`` and
+    ``stages``, each with ``stage`` and per series ``[successes, trials]``); returns ``out``."""
+    stages = chain["stages"]
+    names = list(dict.fromkeys(n for st in stages for n in st["series"]))
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=100, layout="constrained")
+    for i, (name, colour) in enumerate(zip(names, ("#d94801", "#08519c", "#41ab5d", "#756bb1"))):
+        pts = [(st["stage"], *st["series"][name]) for st in stages if name in st["series"]]
+        x = np.array([p[0] for p in pts]) + 0.06 * (i - (len(names) - 1) / 2)  # side by side
+        rate = np.array([100 * k / n for _, k, n in pts])
+        lo, hi = np.array([[100 * v for v in wilson95(k, n)] for _, k, n in pts]).T
+        ax.errorbar(x, rate, yerr=[rate - lo, hi - rate], fmt="o-", color=colour, lw=1.6, ms=5,
+                    capsize=3, label=name)
+        for xi, ri, (_, _, n) in zip(x, rate, pts):
+            ax.annotate(f"{n}", (xi, ri), textcoords="offset points", xytext=(6, -10),
+                        fontsize=7, color=colour)
+    ax.set_xticks([st["stage"] for st in stages])
+    ax.set_xlabel("stage of the warm-start chain (numbers beside the points: trials)")
+    ax.set_ylabel(f"{chain['metric']} success (%), 95 % Wilson interval")
+    ax.set_ylim(0, 100)
+    ax.grid(True, alpha=0.3)
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=len(names), fontsize=8,
+               frameon=False)
+    ax.set_title(chain["title"])
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
 def dagger_curve(records: list[dict], metrics: tuple[str, ...], out: str, title: str) -> str:
     """Validation success against DAgger iteration (``models/scripts/dagger.py``'s records):
     per metric, the policy kept after each iteration as a line and each iteration's fine-tune as
@@ -167,12 +210,17 @@ def main(argv=None) -> int:
     which.add_argument("--run", help="training run folder (metrics.jsonl)")
     which.add_argument("--compare", nargs="+", metavar="RUN",
                        help="runs whose validation loss to draw against training minutes")
+    which.add_argument("--stages", metavar="JSON",
+                       help="a warm-start chain's success per stage (see stage_curve)")
     p.add_argument("--out", required=True, help="PNG to write")
     p.add_argument("--title")
     a = p.parse_args(argv)
     try:
         if a.compare:
             print(wall_time_comparison(a.compare, a.out, a.title))
+        elif a.stages:
+            with open(a.stages) as f:
+                print(stage_curve(json.load(f), a.out))
         else:
             print(training_curve(a.run, a.out, a.title))
     except (OSError, ValueError) as e:

@@ -10,7 +10,9 @@
 Every figure in the card is read from those files (training config, summary and metrics.jsonl,
 the `hil_sim eval` report); nothing is typed in by hand. The card carries Hugging Face model-card
 metadata (license, tags, datasets, `model-index` with the closed-loop success rates), written
-through `huggingface_hub`'s `ModelCard`, and the run's training curve (models/img/).
+through `huggingface_hub`'s `ModelCard`, and the run's training curve (models/img/). Where the
+model is the end of a warm-start chain whose stages are listed in `reports/stages_<model>.json`
+beside the card, the card also draws success against stage from it.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import re
 import onnx
 from huggingface_hub import EvalResult, ModelCard, ModelCardData
 
-from geeco_models.plots import read_metrics, training_curve
+from geeco_models.plots import read_metrics, stage_curve, training_curve
 from geeco_models.train import lr_at
 
 
@@ -156,6 +158,19 @@ def write_card(path: str, data: ModelCardData, body: str) -> None:
     card.save(path)
 
 
+def stage_lines(card: str, name: str) -> list[str]:
+    """The chain's success-per-stage chart and its note, where `reports/stages_<name>.json`
+    lies beside the card; nothing otherwise."""
+    folder = os.path.dirname(os.path.abspath(card))
+    chain_path = os.path.join(folder, "reports", f"stages_{name}.json")
+    if not os.path.exists(chain_path):
+        return []
+    chain = _json(chain_path)
+    stage_curve(chain, os.path.join(folder, "img", f"{name}_stages.png"))
+    return ["", f"Across the warm-start chain (`reports/stages_{name}.json`): {chain['note']}",
+            "", f"![success per stage](img/{name}_stages.png)"]
+
+
 def onnx_meta(path: str) -> dict:
     return {e.key: e.value for e in onnx.load(path, load_external_data=False).metadata_props}
 
@@ -262,6 +277,7 @@ def main() -> None:
                          + " | ".join(f"{100 * c[m]:.1f} %" for m in order) + " |")
     else:
         lines.append(f"{cfg.get('selection')}.")
+    lines += stage_lines(a.out, os.path.basename(a.onnx)[:-len(".onnx")])
     lines += ["", "## Closed-loop success (hil_sim eval)", ""]
     for r in evals:
         m = r["metrics"]

@@ -109,3 +109,14 @@ def test_a_shipped_checkpoint_before_the_runs_last_is_named(tmp_path):
     assert model_card.shipped_checkpoint_text(str(run), sel, {"step": 4000}) is None
     other = {"selected": {"checkpoint": str(tmp_path / "base.onnx"), "step": 20000}}
     assert model_card.shipped_checkpoint_text(str(run), other, {"step": 8000}) is None
+
+
+def test_stage_curve_draws_each_series_with_its_interval(tmp_path):
+    lo, hi = plots.wilson95(137, 200)
+    assert (round(100 * lo, 1), round(100 * hi, 1)) == (61.8, 74.5)
+    chain = {"title": "t", "metric": "push", "stages": [
+        {"stage": 1, "series": {"validation": [9, 30], "test": [32, 200]}},
+        {"stage": 2, "series": {"validation": [30, 30], "test": [0, 200], "test 1000": [5, 1000]}}]}
+    out = plots.stage_curve(chain, str(tmp_path / "stages.png"))
+    with open(out, "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"
