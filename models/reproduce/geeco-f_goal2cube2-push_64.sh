@@ -2,8 +2,8 @@
 # Reproduces models/geeco-f_goal2cube2-push_64.onnx from nothing: the pick-and-place model's
 # first stage as the warm start, four push recordings, five warm-started push runs with
 # closed-loop selection on the validation split after each, and the held-out table. The shipped
-# chain trained for 378 min in all on this project's 2-core machine (its card); recording
-# 11000 episodes (3000 took 20 min) and the selections add about two and a half hours. Re-run
+# chain trained for 446 min in all on this project's 2-core machine (its card); recording
+# 11000 episodes (3000 took 20 min) and the selections add about three hours. Re-run
 # it to continue after a stop.
 #
 # The shipped chain stopped some runs early by wall time (train --max-minutes) across session
@@ -54,22 +54,16 @@ train f-push-64-dart6k-contact --data data/goal2cube2-push-64-dart6k \
 select_model f-push-64-dart6k-contact goal2cube2-push "$RUNS/base3-$MODEL.onnx" \
     step_12000.pt step_16000.pt last.pt "$RUNS/base2-$MODEL.onnx"
 
-# 5. The same 9000 episodes and the same schedule once more, from stage 4's model; selected on
-#    200 validation tasks (60 cannot tell these models apart).
-train f-push-64-stage5 --data data/goal2cube2-push-64-dart6k \
-    data/goal2cube2-push-64-dart3k-contact "${F64[@]}" --amp bf16 --steps 20000 --lr 1e-4 \
-    --lr-decay-from 10000 --lr-final 1e-5 --init-from "$RUNS/base3-$MODEL.onnx" \
-    --keep-every 4000 --val-every 2000
-TRIALS=200 select_model f-push-64-stage5 goal2cube2-push "$RUNS/base4-$MODEL.onnx" \
-    last.pt step_16000.pt "$RUNS/base3-$MODEL.onnx"
-
-# 6. Once more, from stage 5's model.
-train f-push-64-stage6 --data data/goal2cube2-push-64-dart6k \
-    data/goal2cube2-push-64-dart3k-contact "${F64[@]}" --amp bf16 --steps 20000 --lr 1e-4 \
-    --lr-decay-from 10000 --lr-final 1e-5 --init-from "$RUNS/base4-$MODEL.onnx" \
-    --keep-every 4000 --val-every 2000
-TRIALS=200 select_model f-push-64-stage6 goal2cube2-push "$RUNS/$MODEL.onnx" \
-    last.pt step_16000.pt "$RUNS/base4-$MODEL.onnx"
+# 5-6. The same 9000 episodes and the same schedule again, each stage from the one before;
+#      selected on 200 validation tasks (60 cannot tell these models apart).
+repeat_stage() {   # repeat_stage RUN FROM.onnx OUT.onnx
+    train "$1" --data data/goal2cube2-push-64-dart6k data/goal2cube2-push-64-dart3k-contact \
+        "${F64[@]}" --amp bf16 --steps 20000 --lr 1e-4 --lr-decay-from 10000 --lr-final 1e-5 \
+        --init-from "$2" --keep-every 4000 --val-every 2000
+    TRIALS=200 select_model "$1" goal2cube2-push "$3" last.pt step_16000.pt "$2"
+}
+repeat_stage f-push-64-stage5 "$RUNS/base3-$MODEL.onnx" "$RUNS/base4-$MODEL.onnx"
+repeat_stage f-push-64-stage6 "$RUNS/base4-$MODEL.onnx" "$RUNS/$MODEL.onnx"
 
 evaluate "$RUNS/$MODEL.onnx" goal2cube2-push "$RUNS/eval_$MODEL.json"
 card "$RUNS/$MODEL.onnx" "$RUNS/f-push-64-stage6" "$RUNS/eval_$MODEL.json"
