@@ -97,8 +97,8 @@ def training_curve(run: str, out: str, title: str | None = None) -> str:
 
 
 def cumulative_wall_s(train: list[dict]) -> np.ndarray:
-    """Training seconds at each record; ``wall_s`` restarts at a resume, so the earlier
-    invocations' totals are added."""
+    """Training seconds at each record. train.py logs the run's total; runs logged before it
+    did restart ``wall_s`` at each resume, and get the earlier invocations' totals added."""
     out, offset, prev = [], 0.0, 0.0
     for r in train:
         w = float(r.get("wall_s", 0.0))

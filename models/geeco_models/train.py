@@ -538,7 +538,9 @@ def main(argv=None):
                 dt = time.perf_counter() - t_log
                 rec = {"step": step, "loss": float(loss.detach()), **{k: float(v) for k, v in parts.items()},
                        "grad_norm": float(grad_norm), "lr": lr,
-                       "windows_per_s": n_log * dist_.world / dt, "wall_s": time.time() - t_start}
+                       "windows_per_s": n_log * dist_.world / dt,
+                       # the run's training seconds so far, earlier invocations included
+                       "wall_s": wall_before + time.time() - t_start}
                 metrics.write(json.dumps(rec) + "\n")
                 metrics.flush()
                 t_log, n_log = time.perf_counter(), 0

@@ -26,7 +26,7 @@ import re
 import onnx
 from huggingface_hub import EvalResult, ModelCard, ModelCardData
 
-from geeco_models.plots import read_metrics, stage_curve, training_curve
+from geeco_models.plots import cumulative_wall_s, read_metrics, stage_curve, training_curve
 from geeco_models.train import lr_at
 
 
@@ -101,7 +101,8 @@ def shipped_checkpoint_text(run: str, sel: dict, summary: dict) -> str | None:
     if not ours or step is None or step == summary.get("step"):
         return None
     rows = read_metrics(run)[0] if os.path.exists(os.path.join(run, "metrics.jsonl")) else []
-    at = next((r["wall_s"] for r in rows if r.get("step") == step and "wall_s" in r), None)
+    walls = cumulative_wall_s(rows) if rows and all("wall_s" in r for r in rows) else []
+    at = next((w for r, w in zip(rows, walls) if r.get("step") == step), None)
     return (f"- Shipped checkpoint: step {step} of this run (the selection below)"
             + (f", reached after {at:.0f} s of it." if at is not None else "."))
 

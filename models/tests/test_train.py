@@ -50,6 +50,8 @@ def test_resume_continues_exactly(dataset_dir, tmp_path):
         assert torch.allclose(wa["model"][k], wb["model"][k], atol=1e-6), k
     cfg = json.load(open(b / "config.json"))
     assert cfg["resumed_from_steps"] == 6
+    walls = [json.loads(x)["wall_s"] for x in open(b / "metrics.jsonl") if '"loss"' in x]
+    assert len(walls) >= 2 and walls == sorted(walls)  # the total, not restarted by --resume
     assert cfg["earlier_schedules"] == [
         {"steps": 6, "lr_decay_from": None, "lr_final": None, "until_step": 6}]
 
