@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Reproduces models/geeco-f_goal2cube2-push_64.onnx from nothing: the pick-and-place model's
-# first stage as the warm start, four push recordings, five warm-started push runs with
+# first stage as the warm start, four push recordings, six warm-started push runs with
 # closed-loop selection on the validation split after each, and the held-out table. The shipped
 # chain trained for 446 min in all on this project's 2-core machine (its card); recording
 # 11000 episodes (3000 took 20 min) and the selections add about three hours. Re-run
@@ -54,7 +54,7 @@ train f-push-64-dart6k-contact --data data/goal2cube2-push-64-dart6k \
 select_model f-push-64-dart6k-contact goal2cube2-push "$RUNS/base3-$MODEL.onnx" \
     step_12000.pt step_16000.pt last.pt "$RUNS/base2-$MODEL.onnx"
 
-# 5-6. The same 9000 episodes and the same schedule again, each stage from the one before;
+# 5-7. The same 9000 episodes and the same schedule again, each stage from the one before;
 #      selected on 200 validation tasks (60 cannot tell these models apart).
 repeat_stage() {   # repeat_stage RUN FROM.onnx OUT.onnx
     train "$1" --data data/goal2cube2-push-64-dart6k data/goal2cube2-push-64-dart3k-contact \
@@ -63,9 +63,10 @@ repeat_stage() {   # repeat_stage RUN FROM.onnx OUT.onnx
     TRIALS=200 select_model "$1" goal2cube2-push "$3" last.pt step_16000.pt "$2"
 }
 repeat_stage f-push-64-stage5 "$RUNS/base3-$MODEL.onnx" "$RUNS/base4-$MODEL.onnx"
-repeat_stage f-push-64-stage6 "$RUNS/base4-$MODEL.onnx" "$RUNS/$MODEL.onnx"
+repeat_stage f-push-64-stage6 "$RUNS/base4-$MODEL.onnx" "$RUNS/base5-$MODEL.onnx"
+repeat_stage f-push-64-stage7 "$RUNS/base5-$MODEL.onnx" "$RUNS/$MODEL.onnx"
 
 evaluate "$RUNS/$MODEL.onnx" goal2cube2-push "$RUNS/eval_$MODEL.json"
-card "$RUNS/$MODEL.onnx" "$RUNS/f-push-64-stage6" "$RUNS/eval_$MODEL.json"
+card "$RUNS/$MODEL.onnx" "$RUNS/f-push-64-stage7" "$RUNS/eval_$MODEL.json"
 stage "done: $RUNS/$MODEL.onnx, table in $RUNS/eval_$MODEL.json" \
     "(shipped: models/reports/eval_$MODEL.json)"
