@@ -3,8 +3,9 @@
 # model's whole chain first (geeco-f_goal2cube2-pick_64.sh, which records the data this stage
 # uses too), then one GEECO-D run warm-started from the shared weights (all but psi_DYN and its
 # LSTM input columns; models/README.md, "Warm start across variants") of that chain's stage 3,
-# GEECO-F before its own polish, as the shipped GEECO-D was; then a low-lr polish, closed-loop
-# selection on the validation split, and the held-out table. Re-run it to continue after a stop.
+# GEECO-F before its own polish, as the shipped GEECO-D was; then a low-lr polish, the first
+# stage's schedule once more from the polished model, a second polish, closed-loop selection on
+# the validation split after each, and the held-out table. Re-run it to continue after a stop.
 source "$(dirname "${BASH_SOURCE[0]}")/common.sh"
 MODEL=geeco-d_goal2cube2-pick_64
 BASE="$RUNS/base2-geeco-f_goal2cube2-pick_64.onnx"   # GEECO-F before its polish, as shipped
@@ -25,9 +26,26 @@ train d-pick-64-polish --data data/goal2cube2-pick-64-dart3k \
     --variant geeco-d --res 64 --lambda 1 --threads 1 --amp off \
     --steps 8000 --lr 2e-5 --lr-decay-from 4000 --lr-final 2e-6 \
     --init-from "$RUNS/base-$MODEL.onnx" --keep-every 4000 --val-every 2000
-TRIALS=200 select_model d-pick-64-polish goal2cube2-pick "$RUNS/$MODEL.onnx" \
+TRIALS=200 select_model d-pick-64-polish goal2cube2-pick "$RUNS/base2-$MODEL.onnx" \
     step_4000.pt last.pt "$RUNS/base-$MODEL.onnx"
 
+# 3. Stage 1's schedule, shortened to 16000 steps, from the polished model. Its end scores level
+#    with its start on validation place and below it on pick, so the polish below starts from
+#    the end of it (scored and carded here so that the chain's training time adds up).
+train d-pick-64-stage2 --data data/goal2cube2-pick-64-dart3k \
+    --variant geeco-d --res 64 --lambda 1 --threads 1 --amp bf16 \
+    --steps 16000 --lr 1e-4 --lr-decay-from 8000 --lr-final 1e-5 \
+    --init-from "$RUNS/base2-$MODEL.onnx" --keep-every 4000 --val-every 2000
+TRIALS=200 select_model d-pick-64-stage2 goal2cube2-pick "$RUNS/base3-$MODEL.onnx" last.pt
+
+# 4. The polish of step 2 once more (bf16 this time), on stage 3's end; the shipped checkpoint
+#    is its step 2000.
+train d-pick-64-stage2-polish --data data/goal2cube2-pick-64-dart3k \
+    --variant geeco-d --res 64 --lambda 1 --threads 1 --amp bf16 \
+    --steps 4000 --lr 2e-5 --init-from "$RUNS/base3-$MODEL.onnx" --keep-every 2000 --val-every 2000
+TRIALS=200 select_model d-pick-64-stage2-polish goal2cube2-pick "$RUNS/$MODEL.onnx" \
+    step_2000.pt step_4000.pt "$RUNS/base2-$MODEL.onnx"
+
 evaluate "$RUNS/$MODEL.onnx" goal2cube2-pick "$RUNS/eval_$MODEL.json"
-card "$RUNS/$MODEL.onnx" "$RUNS/d-pick-64-polish" "$RUNS/eval_$MODEL.json"
+card "$RUNS/$MODEL.onnx" "$RUNS/d-pick-64-stage2-polish" "$RUNS/eval_$MODEL.json"
 stage "done: $RUNS/$MODEL.onnx, table in $RUNS/eval_$MODEL.json"

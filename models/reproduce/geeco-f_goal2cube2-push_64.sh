@@ -2,7 +2,7 @@
 # Reproduces models/geeco-f_goal2cube2-push_64.onnx from nothing: the pick-and-place model's
 # first stage as the warm start, four push recordings, six warm-started push runs with
 # closed-loop selection on the validation split after each, and the held-out table. The shipped
-# chain trained for 446 min in all on this project's 2-core machine (its card); recording
+# chain trained for 526 min in all on this project's 2-core machine (its card); recording
 # 11000 episodes (3000 took 20 min) and the selections add about three hours. Re-run
 # it to continue after a stop.
 #
