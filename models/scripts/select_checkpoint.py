@@ -9,14 +9,18 @@ the model the run was warm-started from, so that it only gets replaced when the 
 says the new one is better) is taken as it is. Each is run by ``hil_sim eval`` in lockstep on the
 *validation* split (never the test split, which is kept for the reported table), and scored by
 its task success: place, then pick, then reach for pick-and-place; push, then reach for pushing.
-The winner's ONNX is copied to --out and the scores are written to RUN/selection.json.
-Needs the release binaries (``cargo build --release -p geeco -p hil_sim``).
+The winner's ONNX is copied to --out and the scores are written to RUN/selection.json, each
+with the SHA-256 of the ONNX it scored. Lockstep evaluation is deterministic on one host, so
+``--reuse`` takes the score of a candidate whose ONNX bytes an earlier selection.json scored on
+the same split, seed, scenario and trial count, instead of running it again (say the warm-start
+model, scored when the previous stage was selected). Needs the release binaries (``cargo build --release -p geeco -p hil_sim``).
 """
 
 from __future__ import annotations
 
 import argparse
 import glob
+import hashlib
 import json
 import os
 import re
@@ -63,6 +67,33 @@ def rank(rates: dict, skill: str) -> tuple:
     return tuple(rates[m] for m in ORDER[skill])
 
 
+def sha256(path: str) -> str:
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def earlier_scores(selections: list[str], scenario: str, trials: int, seed: int) -> dict:
+    """``{sha256: candidate entry}`` of the earlier selection files that scored ``scenario`` on
+    the validation split with the same seed and trial count; entries without a hash (written
+    before the hash was recorded) cannot be matched and are left out."""
+    found = {}
+    for path in selections:
+        try:
+            sel = json.load(open(path))
+        except (OSError, json.JSONDecodeError) as e:
+            sys.exit(f"select_checkpoint: --reuse {path}: cannot read it: {e}")
+        if (sel.get("scenario"), sel.get("split"), sel.get("trials"), sel.get("seed")) != (
+                scenario, "val", trials, seed):
+            print(f"select_checkpoint: --reuse {path}: scored {sel.get('scenario')} on "
+                  f"{sel.get('trials')} {sel.get('split')} trials of seed {sel.get('seed')}, "
+                  f"not {scenario} on {trials} val trials of seed {seed}: not reused", flush=True)
+            continue
+        for c in sel.get("candidates", []):
+            if c.get("sha256") and os.path.exists(c.get("report", "")):
+                found[c["sha256"]] = {**c, "reused_from": os.path.abspath(path)}
+    return found
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--run", required=True, help="training run folder")
@@ -72,6 +103,9 @@ def main() -> None:
     p.add_argument("--jobs", type=int, default=1)
     p.add_argument("--out", required=True, help="where the selected ONNX goes")
     p.add_argument("--candidates", nargs="*", help="checkpoint files (default: all kept ones)")
+    p.add_argument("--reuse", nargs="*", default=[], metavar="SELECTION_JSON",
+                   help="earlier selection.json files whose scores of the same ONNX bytes (same "
+                        "scenario, val split, seed, trials) are taken instead of re-running them")
     a = p.parse_args()
     skill = skill_of(a.scenario)
     a.run, a.out = os.path.abspath(a.run), os.path.abspath(a.out)  # the export runs in models/
@@ -82,6 +116,7 @@ def main() -> None:
     os.makedirs(onnx_dir, exist_ok=True)
     import torch
 
+    reusable = earlier_scores(a.reuse, a.scenario, a.trials, a.seed)
     results, seen = [], set()
     for ck, name in candidates(a.run, a.candidates):
         if ck.endswith(".onnx"):
@@ -98,19 +133,27 @@ def main() -> None:
                                   capture_output=True, text=True)
             if done.returncode != 0:
                 sys.exit(f"select_checkpoint: exporting {ck} failed:\n{done.stderr[-2000:]}")
-        report = os.path.join(a.run, "onnx", f"{name}.val.json")
-        subprocess.run([hil_sim, "eval", "--model", onnx, "--scenario", a.scenario,
-                        "--trials", str(a.trials), "--mode", "lockstep", "--split", "val",
-                        "--seed", str(a.seed), "--jobs", str(a.jobs), "--report", report],
-                       check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+        digest = sha256(onnx)
+        if digest in reusable:
+            report = reusable[digest]["report"]
+            reused = {"reused_from": reusable[digest]["reused_from"]}
+        else:
+            report = os.path.join(a.run, "onnx", f"{name}.val.json")
+            subprocess.run([hil_sim, "eval", "--model", onnx, "--scenario", a.scenario,
+                            "--trials", str(a.trials), "--mode", "lockstep", "--split", "val",
+                            "--seed", str(a.seed), "--jobs", str(a.jobs), "--report", report],
+                           check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+            reused = {}
         r = json.load(open(report))
         if not r.get("complete"):
             sys.exit(f"select_checkpoint: the evaluation of {ck} did not complete: {r.get('failure')}")
         rates = {m: r["metrics"][m]["rate"] for m in ORDER[skill]}
         step = int(r["model"].get("train_steps", -1))
-        results.append({"checkpoint": ck, "step": step, "onnx": onnx, "report": report, **rates})
+        results.append({"checkpoint": ck, "step": step, "onnx": onnx, "sha256": digest,
+                        "report": report, **rates, **reused})
         print(f"{name:>12} (step {step:>6}): " + ", ".join(
-            f"{m} {100 * v:5.1f} %" for m, v in rates.items()), flush=True)
+            f"{m} {100 * v:5.1f} %" for m, v in rates.items())
+              + (f" (scored in {reused['reused_from']})" if reused else ""), flush=True)
     # best score; among equals the later step (more training, same validation success)
     best = max(results, key=lambda x: (rank(x, skill), x["step"]))
     shutil.copyfile(best["onnx"], a.out)

@@ -1,6 +1,7 @@
-"""Candidate naming of models/scripts/select_checkpoint.py (the closed-loop part needs hil_sim and
-is exercised by the model cards' commands)."""
+"""Candidate naming and score reuse of models/scripts/select_checkpoint.py (the closed-loop part
+needs hil_sim and is exercised by the model cards' commands)."""
 import importlib.util
+import json
 import os
 
 import pytest
@@ -37,3 +38,43 @@ def test_default_candidates_are_the_kept_steps_in_order_then_best_and_last(tmp_p
 def test_a_missing_candidate_is_named(tmp_path):
     with pytest.raises(SystemExit, match="no such checkpoint: .*nope.pt"):
         select_checkpoint.candidates(str(tmp_path), [str(tmp_path / "nope.pt")])
+
+
+def selection(path, report, **over):
+    sel = {"scenario": "goal2cube2-pick", "split": "val", "trials": 200, "seed": 7,
+           "candidates": [{"checkpoint": "x.pt", "sha256": "ab" * 32, "report": str(report),
+                           "place": 0.5, "pick": 0.6, "reach": 0.9}]}
+    sel.update(over)
+    path.write_text(json.dumps(sel))
+    return str(path)
+
+
+def test_an_earlier_score_of_the_same_bytes_split_seed_and_trials_is_reused(tmp_path):
+    report = touch(tmp_path / "r.val.json")
+    sel = selection(tmp_path / "selection.json", report)
+    got = select_checkpoint.earlier_scores([sel], "goal2cube2-pick", 200, 7)
+    assert got["ab" * 32]["report"] == report
+    assert got["ab" * 32]["reused_from"] == os.path.abspath(sel)
+
+
+@pytest.mark.parametrize("over", [{"trials": 60}, {"seed": 8}, {"split": "test"},
+                                  {"scenario": "goal2cube2-push"}])
+def test_a_score_of_another_split_seed_scenario_or_trial_count_is_not_reused(tmp_path, over):
+    sel = selection(tmp_path / "selection.json", touch(tmp_path / "r.val.json"), **over)
+    assert select_checkpoint.earlier_scores([sel], "goal2cube2-pick", 200, 7) == {}
+
+
+def test_an_entry_without_a_hash_or_without_its_report_is_not_reused(tmp_path):
+    sel = selection(tmp_path / "a.json", tmp_path / "gone.val.json")  # report missing
+    old = json.loads(open(selection(tmp_path / "b.json", touch(tmp_path / "r.val.json"))).read())
+    del old["candidates"][0]["sha256"]  # written before hashes were recorded
+    (tmp_path / "b.json").write_text(json.dumps(old))
+    assert select_checkpoint.earlier_scores([sel, str(tmp_path / "b.json")],
+                                            "goal2cube2-pick", 200, 7) == {}
+
+
+def test_an_unreadable_reuse_file_is_named(tmp_path):
+    bad = tmp_path / "selection.json"
+    bad.write_text("{not json")
+    with pytest.raises(SystemExit, match=f"--reuse {bad}: cannot read it"):
+        select_checkpoint.earlier_scores([str(bad)], "goal2cube2-pick", 200, 7)
