@@ -38,14 +38,17 @@ train() {
 
 # select RUN SCENARIO OUT.onnx candidates...   (60 validation trials each, or TRIALS, both
 # cores); the selected model gets a card from its validation report, so that a later stage
-# warm-started from it counts its training time.
+# warm-started from it counts its training time. A candidate an earlier selection of this
+# reproduction scored (the stage's start, say) is not run again (select_checkpoint --reuse).
 select_model() {
     local run="$1" scenario="$2" out="$3"; shift 3
     stage "select among $*"
     # The card is written last: without it, a selection that stopped midway runs again.
     if [ -f "${out%.onnx}.md" ]; then echo "selected before: $out"; return; fi
+    local earlier=()
+    mapfile -t earlier < <(compgen -G "$RUNS/*/selection.json" || true)
     "$PY" models/scripts/select_checkpoint.py --run "$RUNS/$run" --scenario "$scenario" \
-        --trials "${TRIALS:-60}" --jobs 2 --out "$out" --candidates "$@"
+        --trials "${TRIALS:-60}" --jobs 2 --out "$out" --candidates "$@" --reuse "${earlier[@]}"
     local report
     report="$("$PY" -c 'import json, sys; print(json.load(open(sys.argv[1]))["selected"]["report"])' \
         "$RUNS/$run/selection.json")"
