@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The main job: installs what it runs (MuJoCo and the build packages; no Python packages),
-# builds the controller and the simulator in release, and runs the shipped pick-and-place
-# model in closed loop on 20 held-out test tasks at wall-clock 25 Hz, printing the success
-# table and the controller's latency summary.
+# builds the controller and the simulator in release, and runs the shipped GEECO-F
+# pick-and-place model in closed loop on 20 held-out test tasks at wall-clock 25 Hz, printing
+# the success table and the controller's latency summary.
 # Extra arguments go to `hil_sim eval` (e.g. --trials 200 --mode lockstep --jobs 2).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"

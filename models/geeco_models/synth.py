@@ -103,10 +103,3 @@ def write_dataset(root: str, n_episodes: int = 8, res: int = 16, steps: int = 20
     with open(os.path.join(root, "meta.json"), "w") as f:
         json.dump(meta, f, indent=1)
     return meta
-
-
-def split_all(meta: dict, split: str = "train"):
-    """Put every episode into one split (handy for tiny smoke datasets)."""
-    for e in meta["episodes"]:
-        e["split"] = split
-    return meta

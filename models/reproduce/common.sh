@@ -4,7 +4,9 @@
 # continues a run from its last.pt (or starts it), and a selection or evaluation whose output
 # exists is skipped. So a reproduction that is stopped (a session's end, Ctrl-C) goes on where
 # it stopped when its script is started again. Data goes to data/, runs to runs/reproduce/,
-# nothing in models/ is overwritten.
+# nothing in models/ is overwritten. Run names are the shipped chain's (so that the cards,
+# RESULTS.md and CHANGELOG.md name the same runs), not the step numbers of a script;
+# runs/reproduce/baseN-MODEL.onnx is the model the Nth selection of a chain chose.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$ROOT"
@@ -69,4 +71,14 @@ card() {
     stage "model card for $1"
     "$PY" models/scripts/model_card.py --onnx "$1" --run "$2" --eval "$3" \
         --out "${1%.onnx}.md" --reproduce "$SCRIPT"
+}
+
+# GEECO-F at 64 px: the flags both GEECO-F chains train with (bf16 from their stage 2 on, as shipped)
+F64=(--variant geeco-f --res 64 --lambda 1 --threads 2)
+
+# pick_stage1: the clean pick-and-place recording and GEECO-F's first run on it, from scratch;
+# the pick-and-place chain goes on from it and the push chain is warm-started from it.
+pick_stage1() {
+    record goal2cube2-pick-64 --scenario goal2cube2-pick --episodes 1000 --res 64 --seed 7
+    train f-pick-64 --data data/goal2cube2-pick-64 "${F64[@]}" --steps 30000 --lr 3e-4 --val-every 1000
 }

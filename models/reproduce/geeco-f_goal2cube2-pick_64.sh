@@ -10,12 +10,10 @@
 # exact weights. Its result lands in runs/reproduce/; compare its table with the card's.
 source "$(dirname "${BASH_SOURCE[0]}")/common.sh"
 MODEL=geeco-f_goal2cube2-pick_64
-F64=(--variant geeco-f --res 64 --lambda 1 --threads 2)   # bf16 from stage 2 on, as shipped
 setup
 
 # 1. From scratch on clean demonstrations.
-record goal2cube2-pick-64 --scenario goal2cube2-pick --episodes 1000 --res 64 --seed 7
-train f-pick-64 --data data/goal2cube2-pick-64 "${F64[@]}" --steps 30000 --lr 3e-4 --val-every 1000
+pick_stage1
 
 # 2. Fine-tuned on demonstrations with execution noise (DART): they show recoveries.
 record goal2cube2-pick-64-dart --scenario goal2cube2-pick --episodes 1000 --res 64 --seed 7 \
