@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Reproduces models/geeco-f_goal2cube2-pick_64.onnx from nothing: three recordings, a training
-# chain of three warm-started runs and a low-lr polish, closed-loop selection on the validation
-# split after each shipped stage, and the held-out table. The shipped chain trained for 284 min
-# in all on this project's 2-core machine (its card); recording 5000 episodes (3000 took 20 min) and the
+# chain of three warm-started runs and a low-lr polish, then stage 3's schedule and the polish
+# once more, closed-loop selection on the validation split after each shipped stage, and the
+# held-out table. The shipped chain trained for 365 min in all on this project's 2-core
+# machine (its card); recording 5000 episodes (3000 took 20 min) and the
 # selections add about an hour and a half. Re-run it to continue after a stop.
 #
 # The shipped chain stopped some runs early by wall time (train --max-minutes) across session
@@ -39,10 +40,24 @@ select_model f-pick-64-dart3k goal2cube2-pick "$RUNS/base2-$MODEL.onnx" \
 #    200 validation trials.
 train f-pick-64-polish --data data/goal2cube2-pick-64-dart3k "${F64[@]}" --threads 1 --amp off \
     --steps 4000 --lr 2e-5 --init-from "$RUNS/base2-$MODEL.onnx" --keep-every 2000 --val-every 2000
-TRIALS=200 select_model f-pick-64-polish goal2cube2-pick "$RUNS/$MODEL.onnx" \
+TRIALS=200 select_model f-pick-64-polish goal2cube2-pick "$RUNS/base3-$MODEL.onnx" \
     step_4000.pt "$RUNS/base2-$MODEL.onnx"
 
+# 5. Stage 3's schedule once more, shortened to 16000 steps, from the polished model (the pair
+#    that lifted GEECO-D; RESULTS.md, "The stage-and-polish pair"). Its end is not selected on
+#    its own: the polish below starts from it.
+train f-pick-64-pair-stage --data data/goal2cube2-pick-64-dart3k "${F64[@]}" --threads 1 \
+    --amp bf16 --steps 16000 --lr 1e-4 --lr-decay-from 8000 --lr-final 1e-5 \
+    --init-from "$RUNS/base3-$MODEL.onnx" --keep-every 4000 --val-every 2000
+
+# 6. The polish once more, bf16, 2000 steps at 2e-5, selected against step 4's model.
+train f-pick-64-pair-polish --data data/goal2cube2-pick-64-dart3k "${F64[@]}" --threads 1 \
+    --amp bf16 --steps 2000 --lr 2e-5 --init-from "$RUNS/f-pick-64-pair-stage/last.pt" \
+    --keep-every 2000 --val-every 2000
+TRIALS=200 select_model f-pick-64-pair-polish goal2cube2-pick "$RUNS/$MODEL.onnx" \
+    last.pt "$RUNS/base3-$MODEL.onnx"
+
 evaluate "$RUNS/$MODEL.onnx" goal2cube2-pick "$RUNS/eval_$MODEL.json"
-card "$RUNS/$MODEL.onnx" "$RUNS/f-pick-64-polish" "$RUNS/eval_$MODEL.json"
+card "$RUNS/$MODEL.onnx" "$RUNS/f-pick-64-pair-polish" "$RUNS/eval_$MODEL.json"
 stage "done: $RUNS/$MODEL.onnx, table in $RUNS/eval_$MODEL.json" \
     "(shipped: models/reports/eval_$MODEL.json)"
