@@ -48,4 +48,5 @@ TRIALS=200 select_model d-pick-64-stage2-polish goal2cube2-pick "$RUNS/$MODEL.on
 
 evaluate "$RUNS/$MODEL.onnx" goal2cube2-pick "$RUNS/eval_$MODEL.json"
 card "$RUNS/$MODEL.onnx" "$RUNS/d-pick-64-stage2-polish" "$RUNS/eval_$MODEL.json"
-stage "done: $RUNS/$MODEL.onnx, table in $RUNS/eval_$MODEL.json"
+stage "done: $RUNS/$MODEL.onnx, table in $RUNS/eval_$MODEL.json" \
+    "(shipped: the first 200 of models/reports/eval_${MODEL}_test1000.json)"

@@ -60,4 +60,4 @@ TRIALS=200 select_model f-pick-64-pair-polish goal2cube2-pick "$RUNS/$MODEL.onnx
 evaluate "$RUNS/$MODEL.onnx" goal2cube2-pick "$RUNS/eval_$MODEL.json"
 card "$RUNS/$MODEL.onnx" "$RUNS/f-pick-64-pair-polish" "$RUNS/eval_$MODEL.json"
 stage "done: $RUNS/$MODEL.onnx, table in $RUNS/eval_$MODEL.json" \
-    "(shipped: models/reports/eval_$MODEL.json)"
+    "(shipped: the first 200 of models/reports/eval_${MODEL}_test1000.json)"

@@ -67,4 +67,4 @@ repeat_stage f-push-64-stage7 "$RUNS/base5-$MODEL.onnx" "$RUNS/$MODEL.onnx"
 evaluate "$RUNS/$MODEL.onnx" goal2cube2-push "$RUNS/eval_$MODEL.json"
 card "$RUNS/$MODEL.onnx" "$RUNS/f-push-64-stage7" "$RUNS/eval_$MODEL.json"
 stage "done: $RUNS/$MODEL.onnx, table in $RUNS/eval_$MODEL.json" \
-    "(shipped: models/reports/eval_$MODEL.json)"
+    "(shipped: the first 200 of models/reports/eval_${MODEL}_test1000.json)"
