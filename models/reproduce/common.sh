@@ -31,6 +31,19 @@ record() {
     "$HIL" record "$@" --out "data/$name"
 }
 
+# extend_recording FROM TO: TO starts as FROM's episodes (hard links, no copy), so that a
+# `record` into TO with the same seed and more episodes adds only the new ones. Made aside,
+# then renamed: never half made. meta.json is a copy of its own, since record rewrites it.
+extend_recording() {
+    local from="data/$1" to="data/$2"
+    if [ -e "$to" ]; then return; fi
+    rm -rf "$to.part"
+    cp -al "$from" "$to.part"
+    rm "$to.part/meta.json"
+    cp "$from/meta.json" "$to.part/"
+    mv "$to.part" "$to"
+}
+
 # train RUN train-arguments...   (the run goes to runs/reproduce/RUN)
 train() {
     local run="$1"; shift

@@ -35,14 +35,7 @@ select_model f-push-64-dart3k goal2cube2-push "$RUNS/base2-$MODEL.onnx" \
 
 # 4. 6000 noisy episodes (the 3000 above, then 3000 more of the same seed) and 3000 with
 #    noise in the contact phases too.
-if [ ! -e data/goal2cube2-push-64-dart6k ]; then   # made aside, then renamed: never half made
-    rm -rf data/goal2cube2-push-64-dart6k.part
-    cp -al data/goal2cube2-push-64-dart3k data/goal2cube2-push-64-dart6k.part
-    # The episodes are shared by hard links; meta.json is rewritten as episodes are added.
-    rm data/goal2cube2-push-64-dart6k.part/meta.json
-    cp data/goal2cube2-push-64-dart3k/meta.json data/goal2cube2-push-64-dart6k.part/
-    mv data/goal2cube2-push-64-dart6k.part data/goal2cube2-push-64-dart6k
-fi
+extend_recording goal2cube2-push-64-dart3k goal2cube2-push-64-dart6k
 record goal2cube2-push-64-dart6k "${NOISY[@]}" --episodes 6000
 record goal2cube2-push-64-dart3k-contact "${NOISY[@]}" --episodes 3000 --contact-noise 0.15
 train f-push-64-dart6k-contact --data data/goal2cube2-push-64-dart6k \
