@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
-# Reproduces models/geeco-f_goal2cube2-pick_64.onnx from nothing: three recordings, a training
-# chain of three warm-started runs and a low-lr polish, then stage 3's schedule and the polish
-# once more, closed-loop selection on the validation split after each shipped stage, and the
-# held-out table. The shipped chain trained for 365 min in all on this project's 2-core
-# machine (its card); recording 5000 episodes (3000 took 20 min) and the
-# selections add about an hour and a half. Re-run it to continue after a stop.
+# Reproduces models/geeco-f_goal2cube2-pick_64.onnx from nothing: three recordings (the last
+# one later extended to twice its episodes), a training chain of three warm-started runs and a
+# low-lr polish, then stage 3's schedule and the polish once more, and that schedule once more
+# on the doubled recording; closed-loop selection on the validation split after each shipped
+# stage, and the held-out table. The shipped chain trained for 441 min in all on this
+# project's 2-core machine (its card); recording 8000 episodes (3000 took 20 min) and the
+# selections add about two hours. Re-run it to continue after a stop.
 #
 # The shipped chain stopped some runs early by wall time (train --max-minutes) across session
 # boundaries; this script runs every schedule to its end, so it reproduces the recipe, not the
@@ -54,10 +55,22 @@ train f-pick-64-pair-stage --data data/goal2cube2-pick-64-dart3k "${F64[@]}" --t
 train f-pick-64-pair-polish --data data/goal2cube2-pick-64-dart3k "${F64[@]}" --threads 1 \
     --amp bf16 --steps 2000 --lr 2e-5 --init-from "$RUNS/f-pick-64-pair-stage/last.pt" \
     --keep-every 2000 --val-every 2000
-TRIALS=200 select_model f-pick-64-pair-polish goal2cube2-pick "$RUNS/$MODEL.onnx" \
+TRIALS=200 select_model f-pick-64-pair-polish goal2cube2-pick "$RUNS/base4-$MODEL.onnx" \
     last.pt "$RUNS/base3-$MODEL.onnx"
 
+# 7. The 3000-episode recording extended to 6000 (the same seed and noise: 3000 more training
+#    tasks), then stage 5's schedule on it, selected against step 6's model. A polish after it
+#    (2000 steps at 2e-5) scored below it on validation and is not part of the chain.
+extend_recording goal2cube2-pick-64-dart3k goal2cube2-pick-64-dart6k
+record goal2cube2-pick-64-dart6k --scenario goal2cube2-pick --episodes 6000 --res 64 --seed 7 \
+    --noise 0.5 --noise-rate 0.3
+train f-pick-64-6k-stage --data data/goal2cube2-pick-64-dart6k "${F64[@]}" --threads 1 \
+    --amp bf16 --steps 16000 --lr 1e-4 --lr-decay-from 8000 --lr-final 1e-5 \
+    --init-from "$RUNS/base4-$MODEL.onnx" --keep-every 4000 --val-every 2000
+TRIALS=200 select_model f-pick-64-6k-stage goal2cube2-pick "$RUNS/$MODEL.onnx" \
+    last.pt "$RUNS/base4-$MODEL.onnx"
+
 evaluate "$RUNS/$MODEL.onnx" goal2cube2-pick "$RUNS/eval_$MODEL.json"
-card "$RUNS/$MODEL.onnx" "$RUNS/f-pick-64-pair-polish" "$RUNS/eval_$MODEL.json"
+card "$RUNS/$MODEL.onnx" "$RUNS/f-pick-64-6k-stage" "$RUNS/eval_$MODEL.json"
 stage "done: $RUNS/$MODEL.onnx, table in $RUNS/eval_$MODEL.json" \
     "(shipped: the first 200 of models/reports/eval_${MODEL}_test1000.json)"
