@@ -5,7 +5,10 @@
 # LSTM input columns; models/README.md, "Warm start across variants") of that chain's stage 3,
 # GEECO-F before its own polish, as the shipped GEECO-D was; then a low-lr polish, the first
 # stage's schedule once more from the polished model, a second polish, closed-loop selection on
-# the validation split after each, and the held-out table. Re-run it to continue after a stop.
+# the validation split after each; last, the first stage's schedule on the 6000-episode
+# recording the GEECO-F script makes, and the held-out table. The shipped GEECO-D chain trained
+# for 537 min in all on this project's 2-core machine (its card), its GEECO-F start included.
+# Re-run it to continue after a stop.
 source "$(dirname "${BASH_SOURCE[0]}")/common.sh"
 MODEL=geeco-d_goal2cube2-pick_64
 BASE="$RUNS/base2-geeco-f_goal2cube2-pick_64.onnx"   # GEECO-F before its polish, as shipped
@@ -43,10 +46,19 @@ TRIALS=200 select_model d-pick-64-stage2 goal2cube2-pick "$RUNS/base3-$MODEL.onn
 train d-pick-64-stage2-polish --data data/goal2cube2-pick-64-dart3k \
     --variant geeco-d --res 64 --lambda 1 --threads 1 --amp bf16 \
     --steps 4000 --lr 2e-5 --init-from "$RUNS/base3-$MODEL.onnx" --keep-every 2000 --val-every 2000
-TRIALS=200 select_model d-pick-64-stage2-polish goal2cube2-pick "$RUNS/$MODEL.onnx" \
+TRIALS=200 select_model d-pick-64-stage2-polish goal2cube2-pick "$RUNS/base4-$MODEL.onnx" \
     step_2000.pt step_4000.pt "$RUNS/base2-$MODEL.onnx"
 
+# 5. Step 3's schedule on twice the data (the 6000-episode recording of the GEECO-F script's
+#    step 7: 3000 training episodes instead of 1504), from step 4's choice.
+train d-pick-64-6k-stage --data data/goal2cube2-pick-64-dart6k \
+    --variant geeco-d --res 64 --lambda 1 --threads 1 --amp bf16 \
+    --steps 16000 --lr 1e-4 --lr-decay-from 8000 --lr-final 1e-5 \
+    --init-from "$RUNS/base4-$MODEL.onnx" --keep-every 4000 --val-every 2000
+TRIALS=200 select_model d-pick-64-6k-stage goal2cube2-pick "$RUNS/$MODEL.onnx" \
+    last.pt "$RUNS/base4-$MODEL.onnx"
+
 evaluate "$RUNS/$MODEL.onnx" goal2cube2-pick "$RUNS/eval_$MODEL.json"
-card "$RUNS/$MODEL.onnx" "$RUNS/d-pick-64-stage2-polish" "$RUNS/eval_$MODEL.json"
+card "$RUNS/$MODEL.onnx" "$RUNS/d-pick-64-6k-stage" "$RUNS/eval_$MODEL.json"
 stage "done: $RUNS/$MODEL.onnx, table in $RUNS/eval_$MODEL.json" \
     "(shipped: the first 200 of models/reports/eval_${MODEL}_test1000.json)"
