@@ -250,31 +250,45 @@ class DemoDataset:
         if max_episodes is not None:
             entries = entries[:max_episodes]
         steps = self.meta.get("steps")
+        if not isinstance(steps, int) or steps < 2:
+            raise ValueError(f"{roots[0]}/meta.json: steps is {steps!r}, expected the episode "
+                             "length (an integer >= 2)")
         t0 = time.perf_counter()
         eps = []
         self.entries = []
+        # Frames go straight into one array sized for every listed episode (rows of skipped
+        # ones are never written, so never take memory), each file's copy freed as it is
+        # read: loading holds the frames once, so recordings up to most of the memory train.
+        # An on-policy episode (hil_sim collect) carries the target image it was given as a
+        # tensor of its own; those images follow the N episode frames, so frame indices of
+        # windows stay 0 .. N-1.
+        frames = np.empty((len(entries) * (steps + 1), 3, self.res, self.res), np.uint8)
+        n = 0
         for r, e in entries:
             try:
-                eps.append(read_episode(r, e, self.res, steps, self.meta.get("scenario")))
-                self.entries.append(e)
+                x = read_episode(r, e, self.res, steps, self.meta.get("scenario"))
             except CorruptEpisode as err:
                 log.warning("skipping episode %s: %s", e.get("index"), err)
                 self.skipped.append((e.get("index"), str(err)))
+                continue
+            frames[n:n + steps] = x.pop("rgb").transpose(0, 3, 1, 2)
+            n += steps
+            eps.append(x)
+            self.entries.append(e)
         self.read_s = time.perf_counter() - t0
         if not eps:
             raise ValueError(f"{self.root}: no readable episode in split {split!r} "
                              f"({len(self.skipped)} skipped)")
-        lens = np.array([x["rgb"].shape[0] for x in eps], dtype=np.int64)
+        lens = np.full(len(eps), steps, dtype=np.int64)
         self.lens = lens
         self.start = np.concatenate([[0], np.cumsum(lens)[:-1]]).astype(np.int64)
         self.n_steps = int(lens.sum())
-        # flat arrays. An on-policy episode (hil_sim collect) carries the target image it was
-        # given as a tensor of its own; those images follow the N episode frames, so frame
-        # indices of windows stay 0 .. N-1.
+        # flat arrays
         own_target = [x.get("target") for x in eps]
-        extra = [t[None] for t in own_target if t is not None]
-        self.frames = np.ascontiguousarray(
-            np.concatenate([x["rgb"] for x in eps] + extra).transpose(0, 3, 1, 2))  # [N+E,3,R,R] u8
+        extra = [t for t in own_target if t is not None]
+        for j, t in enumerate(extra):
+            frames[self.n_steps + j] = t.transpose(2, 0, 1)
+        self.frames = frames[:self.n_steps + len(extra)]  # [N+E,3,R,R] u8
         self.joints = np.concatenate([x["joints"] for x in eps]).astype(np.float32)
         cmd = np.concatenate([x["cmd"] for x in eps]).astype(np.float32)
         self.cmd = cmd

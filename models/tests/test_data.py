@@ -151,3 +151,15 @@ def test_folders_recorded_differently_do_not_train_together(dataset_dir, tmp_pat
     synth.write_dataset(other, n_episodes=4, res=32, steps=20, seed=5)
     with pytest.raises(ValueError, match=r"r32/meta.json: .*'res': 32.* differs from .*recorded alike"):
         D.DemoDataset([dataset_dir, other], "train")
+
+
+def test_meta_without_an_episode_length_is_refused(tmp_path):
+    from geeco_models import synth
+    root = str(tmp_path / "nosteps")
+    synth.write_dataset(root, n_episodes=4, res=16, steps=20, seed=5)
+    path = os.path.join(root, "meta.json")
+    meta = json.load(open(path))
+    del meta["steps"]
+    json.dump(meta, open(path, "w"))
+    with pytest.raises(ValueError, match=r"nosteps/meta.json: steps is None, expected the episode length"):
+        D.DemoDataset(root, "train")
