@@ -23,7 +23,7 @@ select_model d-pick-64-from-f goal2cube2-pick "$RUNS/base-$MODEL.onnx" \
     step_10000.pt step_15000.pt best.pt last.pt
 
 # 2. A polish on the same data in float32 at a fifth of stage 1's first learning rate: 4000
-#    steps at 2e-5 (the shipped checkpoint), then 4000 decaying to 2e-6. Selected against
+#    steps at 2e-5 (the checkpoint kept), then 4000 decaying to 2e-6. Selected against
 #    stage 1 on 200 validation trials: 60 cannot tell them apart.
 train d-pick-64-polish --data data/goal2cube2-pick-64-dart3k \
     --variant geeco-d --res 64 --lambda 1 --threads 1 --amp off \
@@ -41,8 +41,8 @@ train d-pick-64-stage2 --data data/goal2cube2-pick-64-dart3k \
     --init-from "$RUNS/base2-$MODEL.onnx" --keep-every 4000 --val-every 2000
 TRIALS=200 select_model d-pick-64-stage2 goal2cube2-pick "$RUNS/base3-$MODEL.onnx" last.pt
 
-# 4. The polish of step 2 once more (bf16 this time), on stage 3's end; the shipped checkpoint
-#    is its step 2000.
+# 4. The polish of step 2 once more (bf16 this time), on stage 3's end; its step 2000 was
+#    kept (shipped from the fifteenth to the eighteenth stop) and is step 5's start.
 train d-pick-64-stage2-polish --data data/goal2cube2-pick-64-dart3k \
     --variant geeco-d --res 64 --lambda 1 --threads 1 --amp bf16 \
     --steps 4000 --lr 2e-5 --init-from "$RUNS/base3-$MODEL.onnx" --keep-every 2000 --val-every 2000
