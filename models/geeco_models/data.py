@@ -263,7 +263,6 @@ class DemoDataset:
         # tensor of its own; those images follow the N episode frames, so frame indices of
         # windows stay 0 .. N-1.
         frames = np.empty((len(entries) * (steps + 1), 3, self.res, self.res), np.uint8)
-        n = 0
         for r, e in entries:
             try:
                 x = read_episode(r, e, self.res, steps, self.meta.get("scenario"))
@@ -271,8 +270,8 @@ class DemoDataset:
                 log.warning("skipping episode %s: %s", e.get("index"), err)
                 self.skipped.append((e.get("index"), str(err)))
                 continue
-            frames[n:n + steps] = x.pop("rgb").transpose(0, 3, 1, 2)
-            n += steps
+            a = len(eps) * steps
+            frames[a:a + steps] = x.pop("rgb").transpose(0, 3, 1, 2)
             eps.append(x)
             self.entries.append(e)
         self.read_s = time.perf_counter() - t0
