@@ -193,6 +193,10 @@ enum Command {
         /// Probability per step that the expert's command is executed instead of the policy's.
         #[arg(long)]
         beta: f64,
+        /// Episode length: that of the expert data the episodes will train beside (the
+        /// loader trains only folders of one length together).
+        #[arg(long, default_value_t = RECORD_STEPS)]
+        steps: u32,
         /// Dataset folder (created if missing, resumed if it holds the same collection).
         #[arg(long)]
         out: PathBuf,
@@ -418,6 +422,7 @@ fn run(cli: Cli) -> Result<bool> {
             episodes,
             seed,
             beta,
+            steps,
             first,
             out,
             config,
@@ -430,7 +435,7 @@ fn run(cli: Cli) -> Result<bool> {
                 mode: Mode::Lockstep,
                 split: SplitChoice::Train,
                 seed,
-                steps: RECORD_STEPS,
+                steps,
                 report: out.join("collect_report.json"),
                 jobs: 1,
                 video: None,

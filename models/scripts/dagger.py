@@ -7,8 +7,9 @@
 Iteration 0 scores the starting model on the validation split. Iteration i then
 
 1. runs the policy kept after iteration i-1 through the real daemon (``hil_sim collect``) on
-   --episodes training layouts that no earlier iteration visited, executing the expert's command
-   with probability beta_i per step, every visited state labelled by the relabelling expert;
+   --episodes training layouts that no earlier iteration visited, as long as the expert data's
+   episodes, executing the expert's command with probability beta_i per step, every visited
+   state labelled by the relabelling expert;
 2. fine-tunes from that policy on the expert data (--data) plus everything collected so far;
 3. scores the fine-tune on the validation split (``select_checkpoint.py``, lockstep) and keeps the
    better of it and the previous policy, so a worse iteration never drives the next collection.
@@ -53,6 +54,17 @@ def model_meta(path: str) -> dict:
     return meta
 
 
+def episode_steps(data: list[str]) -> int:
+    """The expert data's episode length: the collected episodes must have it to train beside
+    them (the loader refuses folders of different lengths)."""
+    from geeco_models.data import load_metas
+
+    try:
+        return int(load_metas(data)[0]["steps"])
+    except (OSError, ValueError, KeyError) as e:
+        sys.exit(f"dagger: --data: {e}")
+
+
 def betas_for(betas: list[float], iterations: int) -> list[float]:
     """One beta per iteration: a single value for all, or exactly one each."""
     if any(not 0.0 <= b <= 1.0 for b in betas):
@@ -83,6 +95,7 @@ def iterate(a: argparse.Namespace) -> list[dict]:
     skill = skill_of(a.scenario)
     meta = model_meta(a.model)
     betas = betas_for(a.beta, a.iterations)
+    steps = episode_steps(a.data)
     name = os.path.basename(os.path.abspath(a.out))
     os.makedirs(a.out, exist_ok=True)
 
@@ -96,7 +109,8 @@ def iterate(a: argparse.Namespace) -> list[dict]:
         run([os.path.join(ROOT, "target", "release", "hil_sim"), "collect",
              "--model", kept["onnx"], "--res", meta["geeco.res"], "--scenario", a.scenario,
              "--episodes", str(a.episodes), "--first", str((i - 1) * a.episodes),
-             "--seed", str(a.seed), "--beta", str(betas[i - 1]), "--out", data])
+             "--seed", str(a.seed), "--beta", str(betas[i - 1]), "--steps", str(steps),
+             "--out", data])
         collected.append(data)
         run_dir = os.path.join(a.out, f"iter{i}")
         run([PY, "-m", "geeco_models.train", "--data", *a.data, *collected,

@@ -26,13 +26,13 @@ def test_collected_on_policy_episodes_load_with_their_own_target_image(tmp_path)
     run = subprocess.run(
         [hil_sim, "collect", "--model", "tests/data/tiny64_geeco-f.onnx",
          "--scenario", "goal2cube2-push", "--episodes", "2", "--beta", "0.3", "--seed", "7",
-         "--out", str(out), "--geeco", geeco],
+         "--steps", "40", "--out", str(out), "--geeco", geeco],
         cwd=REPO, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stdout + run.stderr
 
     meta = json.loads((out / "meta.json").read_text())
     assert meta["on_policy"]["beta"] == 0.3
-    assert len(meta["episodes"]) == 2
+    assert len(meta["episodes"]) == 2 and meta["steps"] == 40  # --steps: the expert data's length
 
     ds = DemoDataset([str(out)], split="train", variant="geeco-f")
     assert ds.n_episodes == 2 and not ds.skipped and len(ds) == 2 * meta["steps"]

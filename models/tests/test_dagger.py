@@ -37,7 +37,12 @@ class FakeSteps:
         return [c for c in self.calls if word in " ".join(c[:3])]
 
 
-def args(tmp_path, *extra):
+def args(tmp_path, *extra, steps=200):
+    """The CLI arguments, with an expert data folder of `steps`-step episodes to train beside."""
+    (tmp_path / "expert").mkdir(exist_ok=True)
+    (tmp_path / "expert" / "meta.json").write_text(json.dumps(
+        {"format": "geeco-demos", "version": 1, "scenario": "goal2cube2-push", "res": 64,
+         "steps": steps, "episodes": []}))
     return ["--model", MODEL, "--scenario", "goal2cube2-push", "--data", str(tmp_path / "expert"),
             "--out", str(tmp_path / "dagger-push"), "--iterations", "3", "--episodes", "5",
             "--beta", "0.7", "0.5", "0.3", *extra]
@@ -60,6 +65,7 @@ def test_a_worse_fine_tune_is_not_kept_and_the_kept_policy_drives_the_next_colle
     collects = fake.of("collect")
     assert [c[c.index("--first") + 1] for c in collects] == ["0", "5", "10"]  # new layouts
     assert [c[c.index("--beta") + 1] for c in collects] == ["0.7", "0.5", "0.3"]
+    assert {c[c.index("--steps") + 1] for c in collects} == {"200"}  # the expert data's length
     # iteration 3 collects with iteration 1's fine-tune: iteration 2's was worse
     assert collects[2][collects[2].index("--model") + 1] == str(out / "iter1" / "candidate.onnx")
     trains = fake.of("geeco_models.train")
@@ -84,3 +90,19 @@ def test_betas_must_be_one_or_one_per_iteration():
         dagger.betas_for([0.7, 0.5], 3)
     with pytest.raises(SystemExit, match=r"beta must lie in \[0, 1\]"):
         dagger.betas_for([1.5], 2)
+
+
+def test_expert_data_of_mixed_episode_lengths_is_refused_before_anything_runs(
+        tmp_path, monkeypatch):
+    fake = FakeSteps([0.5])
+    monkeypatch.setattr(dagger, "run", fake)
+    cli = args(tmp_path)
+    other = tmp_path / "expert100"
+    other.mkdir()
+    (other / "meta.json").write_text(json.dumps(
+        {"format": "geeco-demos", "version": 1, "scenario": "goal2cube2-push", "res": 64,
+         "steps": 100, "episodes": []}))
+    cli.insert(cli.index("--out"), str(other))
+    with pytest.raises(SystemExit, match="dagger: --data: .*only folders recorded alike"):
+        dagger.main(cli)
+    assert fake.calls == []
