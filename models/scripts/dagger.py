@@ -60,9 +60,13 @@ def episode_steps(data: list[str]) -> int:
     from geeco_models.data import load_metas
 
     try:
-        return int(load_metas(data)[0]["steps"])
-    except (OSError, ValueError, KeyError) as e:
+        steps = load_metas(data)[0].get("steps")
+    except (OSError, ValueError) as e:
         sys.exit(f"dagger: --data: {e}")
+    if not isinstance(steps, int) or steps < 2:
+        sys.exit(f"dagger: --data: {data[0]}/meta.json: steps is {steps!r}, expected the "
+                 "episode length (an integer >= 2)")
+    return steps
 
 
 def betas_for(betas: list[float], iterations: int) -> list[float]:
@@ -153,7 +157,7 @@ def main(argv=None) -> int:
     p.add_argument("--beta", type=float, nargs="+", default=[0.7],
                    help="expert-execution probability: one for all iterations, or one each")
     p.add_argument("--seed", type=int, default=7, help="the expert dataset's recording seed")
-    p.add_argument("--steps", type=int, default=4000, help="fine-tune steps per iteration")
+    p.add_argument("--steps", type=int, default=4000, help="fine-tune steps per iteration (the collected episodes are as long as --data's)")
     p.add_argument("--lr", type=float, default=2e-5, help="decays linearly from steps/2 on")
     p.add_argument("--lr-final", type=float, default=2e-6)
     p.add_argument("--amp", default="bf16", choices=("off", "bf16"))

@@ -106,3 +106,10 @@ def test_expert_data_of_mixed_episode_lengths_is_refused_before_anything_runs(
     with pytest.raises(SystemExit, match="dagger: --data: .*only folders recorded alike"):
         dagger.main(cli)
     assert fake.calls == []
+
+
+def test_expert_data_without_an_episode_length_is_refused_by_name(tmp_path, monkeypatch):
+    monkeypatch.setattr(dagger, "run", FakeSteps([0.5]))
+    cli = args(tmp_path, steps=None)
+    with pytest.raises(SystemExit, match=r"expert/meta.json: steps is None, expected the episode"):
+        dagger.main(cli)
