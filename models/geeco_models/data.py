@@ -99,6 +99,10 @@ def load_meta(root: str) -> dict:
         raise ValueError(f"{root}/meta.json: format {meta.get('format')!r} is not 'geeco-demos'")
     if int(meta.get("version", 0)) != 1:
         raise ValueError(f"{root}/meta.json: unsupported version {meta.get('version')!r}")
+    steps = meta.get("steps")
+    if not isinstance(steps, int) or steps < 2:
+        raise ValueError(f"{root}/meta.json: steps is {steps!r}, expected the episode length "
+                         "(an integer >= 2)")
     # Each episode once, at the one file name its index has (the rules of hil_sim's reader):
     # no entry may point at another episode's file or outside the folder.
     seen = set()
@@ -249,10 +253,7 @@ class DemoDataset:
                    if split is None or e.get("split") == split]
         if max_episodes is not None:
             entries = entries[:max_episodes]
-        steps = self.meta.get("steps")
-        if not isinstance(steps, int) or steps < 2:
-            raise ValueError(f"{roots[0]}/meta.json: steps is {steps!r}, expected the episode "
-                             "length (an integer >= 2)")
+        steps = self.meta["steps"]
         t0 = time.perf_counter()
         eps = []
         self.entries = []

@@ -60,13 +60,9 @@ def episode_steps(data: list[str]) -> int:
     from geeco_models.data import load_metas
 
     try:
-        steps = load_metas(data)[0].get("steps")
+        return load_metas(data)[0]["steps"]  # load_meta has checked it is a length
     except (OSError, ValueError) as e:
         sys.exit(f"dagger: --data: {e}")
-    if not isinstance(steps, int) or steps < 2:
-        sys.exit(f"dagger: --data: {data[0]}/meta.json: steps is {steps!r}, expected the "
-                 "episode length (an integer >= 2)")
-    return steps
 
 
 def betas_for(betas: list[float], iterations: int) -> list[float]:
