@@ -243,7 +243,12 @@ impl Config {
         for (key, value, min, note) in [
             ("loop.poll_us", l.poll_us, 1, "a quarter period"),
             ("loop.spin_us", l.spin_us, 0, "a quarter period; 0 = off"),
-            ("loop.spin_late_us", l.spin_late_us, 0, "a quarter period; 0 = off"),
+            (
+                "loop.spin_late_us",
+                l.spin_late_us,
+                0,
+                "a quarter period; 0 = off",
+            ),
         ] {
             if !(min..=quarter_us).contains(&value) {
                 return Err(bad(

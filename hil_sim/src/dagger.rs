@@ -37,6 +37,21 @@ pub struct Collect {
     pub first: u32,
 }
 
+impl Collect {
+    /// Where a `collect` run into `out` writes its eval report: `collect_report.json` for a
+    /// fresh folder; a resumed one writes `collect_report.resumed-at-N.json` (N episodes
+    /// already there), so that it does not overwrite the report of the episodes before it.
+    pub fn report_in(out: &Path) -> PathBuf {
+        match Meta::load(out) {
+            Ok(meta) if !meta.episodes.is_empty() => out.join(format!(
+                "collect_report.resumed-at-{}.json",
+                meta.episodes.len()
+            )),
+            _ => out.join("collect_report.json"),
+        }
+    }
+}
+
 /// The episode being collected.
 struct Episode {
     expert: Expert,

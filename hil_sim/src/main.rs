@@ -436,7 +436,7 @@ fn run(cli: Cli) -> Result<bool> {
                 split: SplitChoice::Train,
                 seed,
                 steps,
-                report: out.join("collect_report.json"),
+                report: Collect::report_in(&out),
                 jobs: 1,
                 video: None,
                 videos: 0,
@@ -458,6 +458,10 @@ fn run(cli: Cli) -> Result<bool> {
 fn run_eval(args: &EvalArgs) -> Result<bool> {
     let report = match eval::run(args) {
         Ok(r) => r,
+        Err(e @ eval::EvalError::AlreadyCollected { .. }) => {
+            log::info!("collect: {e}");
+            return Ok(true);
+        }
         Err(e) => {
             log::error!("eval: {e}");
             return Ok(false);

@@ -439,6 +439,18 @@ fn collect_stores_on_policy_states_with_the_relabelling_experts_labels() {
         stdout.contains("1 of 1 trials"),
         "only the new episode is served:\n{stdout}"
     );
+    // Each run keeps its own report; a third run finds nothing left and writes none.
+    let trials_in = |name: &str| {
+        let text = std::fs::read_to_string(out.join(name)).unwrap();
+        serde_json::from_str::<Value>(&text).unwrap()["trials"].clone()
+    };
+    assert_eq!(trials_in("collect_report.json"), 1);
+    assert_eq!(trials_in("collect_report.resumed-at-1.json"), 1);
+    let third = collect("2");
+    let (stdout, stderr) = text(&third);
+    assert!(third.status.success(), "{stdout}\n{stderr}");
+    assert!(stderr.contains("nothing to collect"), "{stderr}");
+    assert!(!out.join("collect_report.resumed-at-2.json").exists());
 
     let v = verify(&out).unwrap();
     assert_eq!((v.good.len(), v.bad.len()), (2, 0));

@@ -158,6 +158,9 @@ pub enum EvalError {
     Missing { what: &'static str, path: PathBuf },
     #[error("nothing to evaluate: --trials and --steps must be at least 1")]
     Empty,
+    /// Not a failure: a resumed collection whose folder already holds every episode asked for.
+    #[error("{dir} already holds every episode asked for; nothing to collect")]
+    AlreadyCollected { dir: PathBuf },
     #[error("{path}: {source}")]
     Io {
         path: PathBuf,

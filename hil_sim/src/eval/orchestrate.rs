@@ -197,30 +197,6 @@ pub fn run_shard(
 ) -> Result<EvalReport, EvalError> {
     let label = label(shard);
     let files = DaemonFiles::beside(&args.report);
-    let prefix = format!("hil_sim-eval-{}", std::process::id());
-    let mut daemon = spawn_daemon(
-        &args.geeco_path()?,
-        &args.config_path(),
-        &args.model,
-        &prefix,
-        &files,
-    )?;
-    log::info!(
-        "{label}: started the geeco daemon (pid {}) on prefix '{prefix}', log {}",
-        daemon.pid(),
-        files.log.display()
-    );
-    let cfg = ServeConfig {
-        scenario: args.scenario,
-        mode: args.mode,
-        res: None,
-        steps: args.steps,
-        prefix,
-        stop_after: Duration::from_millis(args.stop_after_ms),
-        command_timeout: Duration::from_millis(args.command_timeout_ms),
-        heartbeat_timeout: Duration::from_millis(args.heartbeat_timeout_ms),
-        connect_timeout: Some(CONNECT_TIMEOUT),
-    };
     let collector = match &args.collect {
         Some((c, res)) => Some(Collector::open(
             c,
@@ -244,6 +220,35 @@ pub fn run_shard(
                 .collect()
         }
         _ => trials,
+    };
+    if let (Some(c), []) = (&args.collect, trials.as_slice()) {
+        return Err(EvalError::AlreadyCollected {
+            dir: c.0.out.clone(),
+        });
+    }
+    let prefix = format!("hil_sim-eval-{}", std::process::id());
+    let mut daemon = spawn_daemon(
+        &args.geeco_path()?,
+        &args.config_path(),
+        &args.model,
+        &prefix,
+        &files,
+    )?;
+    log::info!(
+        "{label}: started the geeco daemon (pid {}) on prefix '{prefix}', log {}",
+        daemon.pid(),
+        files.log.display()
+    );
+    let cfg = ServeConfig {
+        scenario: args.scenario,
+        mode: args.mode,
+        res: None,
+        steps: args.steps,
+        prefix,
+        stop_after: Duration::from_millis(args.stop_after_ms),
+        command_timeout: Duration::from_millis(args.command_timeout_ms),
+        heartbeat_timeout: Duration::from_millis(args.heartbeat_timeout_ms),
+        connect_timeout: Some(CONNECT_TIMEOUT),
     };
     let specs: Vec<EpisodeSpec> = trials.iter().map(|t| t.spec.clone()).collect();
     let mut watch = Watch {
