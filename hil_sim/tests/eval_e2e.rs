@@ -5,7 +5,9 @@
 //! - `--jobs 2`: two shards, each with its own daemon, merged into one report;
 //! - the daemon killed (SIGKILL) or frozen (SIGSTOP) mid-run: the command fails with a message
 //!   naming the daemon, the finished trial is kept in a report marked `complete: false`, the
-//!   daemon is reaped.
+//!   daemon is reaped;
+//! - the host paused (the eval and its daemon stopped together, longer than the heartbeat
+//!   timeout): the run goes on and completes, since a pause is not a hung controller.
 //!
 //! Every run must leave `/dev/shm` and iceoryx2's `/tmp/iceoryx2` as it found them; the tests
 //! take turns (a lock) so that one test's live resources do not show up in another's check.
@@ -395,6 +397,50 @@ fn a_frozen_daemon_is_noticed_by_its_silence_and_stopped() {
     // Thawed and stopped with SIGTERM, it still wrote its latency report.
     assert_eq!(r["model"]["variant"], "geeco-f");
     assert!(r["ticks"].as_u64().unwrap() >= 120, "{}", r["ticks"]);
+    assert_nothing_left(&before);
+}
+
+/// A paused host stops the simulator and the daemon alike: both are stopped (SIGSTOP to the
+/// eval's process group) for 5 s, past the 3 s heartbeat timeout, during trial 2 of 3, then
+/// continued. The silence was the pause's, not a hang, so the run completes.
+#[test]
+fn a_paused_host_is_not_taken_for_a_hung_daemon() {
+    use std::os::unix::process::CommandExt;
+
+    let _turn = TURNS.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iceoryx_files();
+    let dir = workdir("paused");
+    let report = dir.join("eval.json");
+    let mut child = eval_cmd(&report, 3, 120, &[])
+        .process_group(0)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let group = child.id() as i32;
+    let mut log = String::new();
+    for line in BufReader::new(child.stderr.take().unwrap()).lines() {
+        let line = line.unwrap();
+        if line.contains("trial 1/3:") {
+            // SAFETY: signalling the process group this test started.
+            assert_eq!(unsafe { libc::kill(-group, libc::SIGSTOP) }, 0);
+            std::thread::sleep(Duration::from_secs(5));
+            assert_eq!(unsafe { libc::kill(-group, libc::SIGCONT) }, 0);
+        }
+        log += &line;
+        log.push('\n');
+    }
+    let status = child.wait().unwrap();
+    assert!(status.success(), "{log}");
+    assert!(
+        log.contains("did not run for"),
+        "the pause is logged:\n{log}"
+    );
+    let r = read_report(&report);
+    assert_eq!(
+        (r["complete"].clone(), r["trials"].clone()),
+        (Value::Bool(true), 3.into())
+    );
     assert_nothing_left(&before);
 }
 

@@ -16,13 +16,15 @@
 //!   dropped) once no valid command has arrived for `stop_after`. A command answering an earlier frame counts as late.
 //!
 //! The controller is watched the whole time: its heartbeat must keep coming (a silence longer
-//! than `heartbeat_timeout` or a heartbeat saying it shut down ends the run), and the caller's
+//! than `heartbeat_timeout` or a heartbeat saying it shut down ends the run; the timeouts on
+//! the controller count only time this process was running, [`awake`]), and the caller's
 //! [`Observer::check`] runs every [`CHECK_EVERY`] (`hil_sim eval` checks there that the daemon
 //! process is still alive). A run that ends early keeps the episodes it finished ([`Served`]).
 //!
 //! Setup (scene, renderer, ports, target image) happens before an episode's first frame; the
 //! step loop only renders, publishes, polls and steps.
 
+mod awake;
 mod error;
 mod gate;
 pub mod target;
@@ -41,6 +43,7 @@ use crate::metrics::{EpisodeResult, MetricTracker, Report, Tally};
 use crate::rng::derive_seed;
 use crate::scenario::{Scenario, Skill};
 use crate::sim::{Sim, Truth};
+use awake::AwakeClock;
 pub use error::ServeError;
 use gate::{Counters, Gate, Verdict};
 
@@ -286,8 +289,10 @@ struct Link {
     /// The resolution the robot renders, fixed by the config or by the first heartbeat.
     res: Option<usize>,
     heartbeat_timeout_ns: u64,
-    /// When a heartbeat last arrived (0: never).
-    heard_ns: u64,
+    /// The clock of the timeouts on the controller.
+    clock: AwakeClock,
+    /// When (awake time) a heartbeat last arrived.
+    heard_ns: Option<u64>,
     /// The episode named by the newest heartbeat.
     acked: Option<u64>,
     checked_ns: u64,
@@ -298,7 +303,7 @@ impl Link {
     /// check when it is due.
     fn watch(&mut self, observer: &mut dyn Observer) -> Result<()> {
         while let Some(s) = self.ports.controller_status.receive() {
-            self.heard_ns = mono_ns();
+            self.heard_ns = Some(self.clock.now());
             if s.state == controller_state::SHUTDOWN {
                 return Err(ServeError::ControllerShutdown);
             }
@@ -316,12 +321,15 @@ impl Link {
             }
             self.acked = Some(s.episode);
         }
-        let now = mono_ns();
-        if self.heard_ns != 0 && now - self.heard_ns > self.heartbeat_timeout_ns {
-            return Err(ServeError::ControllerSilent {
-                ms: (now - self.heard_ns) / 1_000_000,
-            });
+        let awake = self.clock.now();
+        if let Some(silent) = self.heard_ns.map(|heard| awake - heard) {
+            if silent > self.heartbeat_timeout_ns {
+                return Err(ServeError::ControllerSilent {
+                    ms: silent / 1_000_000,
+                });
+            }
         }
+        let now = mono_ns();
         if now - self.checked_ns >= CHECK_EVERY.as_nanos() as u64 {
             self.checked_ns = now;
             observer.check()?;
@@ -345,17 +353,35 @@ impl Link {
         timeout: Duration,
         observer: &mut dyn Observer,
     ) -> Result<bool> {
-        let deadline = mono_ns() + timeout.as_nanos() as u64;
+        let deadline = self.clock.now() + timeout.as_nanos() as u64;
         loop {
             self.watch(observer)?;
             let heard = self.res.is_some() && self.acked.is_some();
             if heard && episode.is_none_or(|e| self.acked == Some(e)) {
                 return Ok(true);
             }
-            if mono_ns() >= deadline {
+            if self.clock.now() >= deadline {
                 return Ok(false);
             }
             self.pause(observer)?;
+        }
+    }
+}
+
+/// When a step stops waiting for its command.
+#[derive(Debug, Clone, Copy)]
+enum Deadline {
+    /// Awake time ([`AwakeClock`]).
+    Awake(u64),
+    /// Monotonic wall-clock time.
+    Wall(u64),
+}
+
+impl Deadline {
+    fn passed(self, clock: &mut AwakeClock) -> bool {
+        match self {
+            Deadline::Awake(t) => clock.now() >= t,
+            Deadline::Wall(t) => mono_ns() >= t,
         }
     }
 }
@@ -422,14 +448,15 @@ impl Server {
             ports,
             res: cfg.res,
             heartbeat_timeout_ns: cfg.heartbeat_timeout.as_nanos() as u64,
-            heard_ns: 0,
+            clock: AwakeClock::new(),
+            heard_ns: None,
             acked: None,
             checked_ns: 0,
         };
         log::info!("waiting for the controller on '{}'", cfg.prefix);
-        let start = mono_ns();
+        let start = link.clock.now();
         while !link.await_controller(None, cfg.command_timeout, observer)? {
-            let waited = Duration::from_nanos(mono_ns() - start);
+            let waited = Duration::from_nanos(link.clock.now() - start);
             if cfg.connect_timeout.is_some_and(|limit| waited >= limit) {
                 return Err(ServeError::NoController {
                     prefix: cfg.prefix.clone(),
@@ -597,9 +624,13 @@ impl Server {
                 })
                 .map_err(ServeError::Publish)?;
 
+            // Lockstep waits in awake time (a paused host is not a slow controller);
+            // realtime on the wall clock.
             let deadline = match cfg.mode {
-                Mode::Lockstep => capture + cfg.command_timeout.as_nanos() as u64,
-                Mode::Realtime => tick + period - STEP_MARGIN.as_nanos() as u64,
+                Mode::Lockstep => {
+                    Deadline::Awake(self.link.clock.now() + cfg.command_timeout.as_nanos() as u64)
+                }
+                Mode::Realtime => Deadline::Wall(tick + period - STEP_MARGIN.as_nanos() as u64),
             };
             let mut current = None;
             'wait: loop {
@@ -619,7 +650,7 @@ impl Server {
                         Verdict::Rejected(_) => {}
                     }
                 }
-                if mono_ns() >= deadline {
+                if deadline.passed(&mut self.link.clock) {
                     break;
                 }
                 self.link.pause(observer)?;
