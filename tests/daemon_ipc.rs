@@ -59,8 +59,15 @@ fn workdir(name: &str) -> PathBuf {
 const LOCKSTEP_LOOP: &str =
     "period_ms = 1000.0\ndeadline_ms = 1000.0\nmax_frame_age_ms = 1000.0\npoll_us = 100\n";
 
+fn tiny_model() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tiny_geeco-f.onnx")
+}
+
 fn start_daemon(dir: &Path, prefix: &str, loop_cfg: &str) -> Daemon {
-    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tiny_geeco-f.onnx");
+    start_daemon_with(dir, prefix, loop_cfg, &tiny_model())
+}
+
+fn start_daemon_with(dir: &Path, prefix: &str, loop_cfg: &str, model: &Path) -> Daemon {
     let cfg = dir.join("daemon.toml");
     std::fs::write(
         &cfg,
@@ -152,11 +159,15 @@ struct Running {
 }
 
 fn start_running(name: &str, loop_cfg: &str) -> Running {
+    start_running_with(name, loop_cfg, &tiny_model())
+}
+
+fn start_running_with(name: &str, loop_cfg: &str, model: &Path) -> Running {
     let prefix = format!("geeco-test-{}-{name}", std::process::id());
     let dir = workdir(name);
     let bus = Bus::new(&format!("robot-{name}-{}", std::process::id())).unwrap();
     let mut ports = bus.robot_ports(&ServiceNames::new(&prefix)).unwrap();
-    let daemon = start_daemon(&dir, &prefix, loop_cfg);
+    let daemon = start_daemon_with(&dir, &prefix, loop_cfg, model);
     wait_state(&ports, controller_state::IDLE, &daemon);
     send_task(&mut ports);
     wait_state(&ports, controller_state::RUNNING, &daemon);
@@ -694,6 +705,108 @@ fn frames_on_late_and_early_against_the_spin_window_are_each_answered() {
     let report = daemon.terminate_and_read_report(&dir);
     assert_eq!(report["ticks"], gaps_ms.len() as u64, "{report:#}");
     assert_eq!(report["config"]["loop"]["spin_us"], 2000, "{report:#}");
+    drop(daemon);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The tiny model with one more term on its new LSTM cell state: `c_out + sqrt(-joints) @
+/// ones`, which is 0 for joints at zero (the warm-up input, so the model loads) and NaN for
+/// any positive joint angle. The cell state, because a NaN in it stays NaN in the next step
+/// (`f * c`), where tract's clamped sigmoid and tanh would launder a NaN `h`. Written into
+/// `dir`.
+fn model_that_says_nan_when_the_joints_move(dir: &Path) -> PathBuf {
+    use prost::Message;
+    use tract_onnx::pb::{ModelProto, NodeProto, TensorProto};
+    let mut m = ModelProto::decode(std::fs::read(tiny_model()).unwrap().as_slice()).unwrap();
+    let g = m.graph.as_mut().unwrap();
+    let hidden = g
+        .initializer
+        .iter()
+        .find(|t| t.name == "net.cell.hh.weight")
+        .expect("the LSTM recurrence [4H, H]")
+        .dims[1];
+    let at = g
+        .node
+        .iter()
+        .position(|n| n.output.iter().any(|o| o == "c_out"))
+        .expect("the node making c_out");
+    g.node[at].output = vec!["c_out_finite".into()];
+    g.initializer.push(TensorProto {
+        name: "ones_joints_to_c".into(),
+        dims: vec![7, hidden],
+        data_type: 1,
+        raw_data: 1f32.to_le_bytes().repeat(7 * hidden as usize),
+        ..Default::default()
+    });
+    let node = |op: &str, inputs: &[&str], out: &str| NodeProto {
+        op_type: op.into(),
+        input: inputs.iter().map(|i| i.to_string()).collect(),
+        output: vec![out.into()],
+        name: out.into(),
+        ..Default::default()
+    };
+    // Right after the node they follow: the graph stays in topological order.
+    g.node.splice(
+        at + 1..at + 1,
+        [
+            node("Neg", &["joints"], "neg_joints"),
+            node("Sqrt", &["neg_joints"], "nan_if_moved"),
+            node("MatMul", &["nan_if_moved", "ones_joints_to_c"], "nan_c"),
+            node("Add", &["c_out_finite", "nan_c"], "c_out"),
+        ],
+    );
+    let path = dir.join("nan_when_moved.onnx");
+    std::fs::write(&path, m.encode_to_vec()).unwrap();
+    path
+}
+
+/// A model that answers a real frame with NaN: that frame gets a stop command (zero motion,
+/// flagged SAFE_STOP), the failure is counted and logged, the loop goes on, and the NaN state
+/// of the failed step is not carried: once the model can answer again (joints back at zero),
+/// the commands are normal ones.
+#[test]
+fn a_non_finite_answer_is_replaced_by_a_stop_and_does_not_poison_the_state() {
+    let model = model_that_says_nan_when_the_joints_move(&workdir("nan-answer"));
+    let Running {
+        dir,
+        daemon,
+        mut ports,
+        bus: _bus,
+    } = start_running_with("nan-answer", LOCKSTEP_LOOP, &model);
+    let mut send = |ports: &mut RobotPorts, step: u32, still: bool| {
+        let seq = ports
+            .observations
+            .publish_with(|o| {
+                fill_frame(o, step);
+                if still {
+                    o.joints = [0.0; 7];
+                }
+            })
+            .unwrap();
+        let cmd = next_command(ports, Duration::from_secs(20))
+            .unwrap_or_else(|| panic!("no command for frame {seq}; log:\n{}", daemon.log_text()));
+        assert_eq!(cmd.answers_seq, seq);
+        assert_eq!(cmd.validate(), Ok(()), "{cmd:?}");
+        cmd
+    };
+    assert_eq!(send(&mut ports, 0, true).flags, 0, "answered normally");
+    for step in 1..4 {
+        let cmd = send(&mut ports, step, false);
+        assert_eq!(cmd.flags, cmd_flags::SAFE_STOP, "{cmd:?}");
+        assert_eq!(cmd.dee, [0.0; 3]);
+    }
+    for step in 4..7 {
+        let cmd = send(&mut ports, step, true);
+        assert_eq!(cmd.flags, 0, "the state was not poisoned: {cmd:?}");
+        assert!(cmd.dee.iter().all(|v| v.is_finite()));
+    }
+    let report = daemon.terminate_and_read_report(&dir);
+    assert_eq!(report["counters"]["infer_errors"], 3, "{report:#}");
+    let log = daemon.log_text();
+    assert!(
+        log.contains("NaN or infinity"),
+        "the failure is logged:\n{log}"
+    );
     drop(daemon);
     let _ = std::fs::remove_dir_all(&dir);
 }
