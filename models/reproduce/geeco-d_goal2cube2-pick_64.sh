@@ -6,7 +6,8 @@
 # GEECO-F before its own polish, as the shipped GEECO-D was; then a low-lr polish, the first
 # stage's schedule once more from the polished model, a second polish, closed-loop selection on
 # the validation split after each; last, the first stage's schedule on the 6000-episode
-# recording the GEECO-F script makes, and the held-out table. The shipped GEECO-D chain trained
+# recording the GEECO-F script makes; then a fine-tune with a drifting back wall in a third of
+# the episodes (for BG:Prisma), and the held-out table. The shipped GEECO-D chain trained
 # for 537 min in all on this project's 2-core machine (its card), its GEECO-F start included.
 # Re-run it to continue after a stop.
 source "$(dirname "${BASH_SOURCE[0]}")/common.sh"
@@ -55,10 +56,22 @@ train d-pick-64-6k-stage --data data/goal2cube2-pick-64-dart6k \
     --variant geeco-d --res 64 --lambda 1 --threads 1 --amp bf16 \
     --steps 16000 --lr 1e-4 --lr-decay-from 8000 --lr-final 1e-5 \
     --init-from "$RUNS/base4-$MODEL.onnx" --keep-every 4000 --val-every 2000
-TRIALS=200 select_model d-pick-64-6k-stage goal2cube2-pick "$RUNS/$MODEL.onnx" \
+TRIALS=200 select_model d-pick-64-6k-stage goal2cube2-pick "$RUNS/base5-$MODEL.onnx" \
     last.pt "$RUNS/base4-$MODEL.onnx"
 
+# 6. BG:Prisma: step 5's choice fine-tuned on the same 6000 episodes plus 3000 recorded again
+#    with a drifting striped back wall (a third of the training episodes; hil_sim/README.md,
+#    "Backdrop randomisation"), 20000 steps at half step 5's learning rate, two threads.
+record goal2cube2-pick-64-dart3k-drifting --scenario goal2cube2-pick --episodes 3000 --res 64 \
+    --seed 7 --noise 0.5 --noise-rate 0.3 --backdrop drifting-stripes
+train d-pick-64-6k-drift --data data/goal2cube2-pick-64-dart6k data/goal2cube2-pick-64-dart3k-drifting \
+    --variant geeco-d --res 64 --lambda 1 --threads 2 --amp bf16 \
+    --steps 20000 --lr 5e-5 --lr-decay-from 10000 --lr-final 5e-6 \
+    --init-from "$RUNS/base5-$MODEL.onnx" --keep-every 5000 --val-every 5000
+TRIALS=200 select_model d-pick-64-6k-drift goal2cube2-pick "$RUNS/$MODEL.onnx" \
+    step_10000.pt last.pt
+
 evaluate "$RUNS/$MODEL.onnx" goal2cube2-pick "$RUNS/eval_$MODEL.json"
-card "$RUNS/$MODEL.onnx" "$RUNS/d-pick-64-6k-stage" "$RUNS/eval_$MODEL.json"
+card "$RUNS/$MODEL.onnx" "$RUNS/d-pick-64-6k-drift" "$RUNS/eval_$MODEL.json"
 stage "done: $RUNS/$MODEL.onnx, table in $RUNS/eval_$MODEL.json" \
     "(shipped: the first 200 of models/reports/eval_${MODEL}_test1000.json)"
