@@ -8,7 +8,7 @@
 # the validation split after each; last, the first stage's schedule on the 6000-episode
 # recording the GEECO-F script makes; then a fine-tune with a drifting back wall in a third of
 # the episodes (for BG:Prisma), and the held-out table. The shipped GEECO-D chain trained
-# for 537 min in all on this project's 2-core machine (its card), its GEECO-F start included.
+# for 608 min in all on this project's 2-core machine (its card), its GEECO-F start included.
 # Re-run it to continue after a stop.
 source "$(dirname "${BASH_SOURCE[0]}")/common.sh"
 MODEL=geeco-d_goal2cube2-pick_64
