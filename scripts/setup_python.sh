@@ -34,12 +34,14 @@ if ! "$PY" -c "import geeco_models, torch, onnx, onnxruntime, safetensors, tqdm,
     echo "setup_python: installing the Python package models/ into .venv (PyTorch, ONNX, onnxruntime, matplotlib, huggingface_hub, LeRobot's dataset package, pytest)"
     # lerobot-dataset without its declared requirements: they would downgrade numpy (see the
     # lerobot group in models/pyproject.toml); the ones its import needs are in that group.
-    "$PY" -m pip install -q --no-deps lerobot-dataset==0.4.4
-    "$PY" -m pip install -q -e "./models[test,lerobot]"
+    # --no-cache-dir: PyPI's PyTorch wheel brings about 4 GB of CUDA libraries; a cached copy
+    # of the downloads would double the disk this step needs (a CI run once failed on it).
+    "$PY" -m pip install -q --no-cache-dir --no-deps lerobot-dataset==0.4.4
+    "$PY" -m pip install -q --no-cache-dir -e "./models[test,lerobot]"
 fi
 # The Gymnasium environment's build tool and runtime (scripts/test.sh builds the package).
 if ! "$PY" -c "import gymnasium" 2>/dev/null || [ ! -x "$VENV/bin/maturin" ]; then
     echo "setup_python: installing maturin and gymnasium into .venv"
-    "$PY" -m pip install -q "maturin>=1.9.4,<2" "gymnasium>=1.0"
+    "$PY" -m pip install -q --no-cache-dir "maturin>=1.9.4,<2" "gymnasium>=1.0"
 fi
 echo "setup_python: ready ($PY)"
