@@ -31,6 +31,12 @@ if ! compgen -G "/usr/lib/*/libavcodec.so.*" >/dev/null; then
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends ffmpeg
 fi
 if ! "$PY" -c "import geeco_models, torch, onnx, onnxruntime, safetensors, tqdm, matplotlib, huggingface_hub, pytest, ledataset, torchcodec, av" 2>/dev/null; then
+    # Say so plainly before pip fails half-way with Errno 28 (the install needs about 7 GB).
+    FREE_GB=$(( $(df --output=avail -k "$ROOT" | tail -n 1) / 1048576 ))
+    if [ "$FREE_GB" -lt 8 ]; then
+        echo "setup_python: only ${FREE_GB} GB free on the disk of $ROOT; installing PyTorch and the rest needs about 8 GB" >&2
+        exit 1
+    fi
     echo "setup_python: installing the Python package models/ into .venv (PyTorch, ONNX, onnxruntime, matplotlib, huggingface_hub, LeRobot's dataset package, pytest)"
     # lerobot-dataset without its declared requirements: they would downgrade numpy (see the
     # lerobot group in models/pyproject.toml); the ones its import needs are in that group.
