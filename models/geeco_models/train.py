@@ -19,7 +19,8 @@ validation loss only; the shipped models are chosen in closed loop among the kep
 ``models/scripts/select_checkpoint.py`` (hil_sim eval on the validation split), as in the paper.
 The learning rate is constant unless ``--lr-decay-from S`` asks for a linear decay from ``--lr``
 at step S to ``--lr-final`` at ``--steps``. A resumed run may change --steps and the decay
-(config.json keeps the earlier schedules under ``earlier_schedules``).
+(config.json keeps the earlier schedules under ``earlier_schedules``); a finished run resumed
+with no more --steps is left as it is, its data not loaded.
 
 RUN_DIR holds: config.json (the run's configuration), last.pt (+ streams_r<rank>.pt, for
 --resume), best.pt, metrics.jsonl, summary.json. Ctrl-C / SIGTERM write last.pt before exiting.
@@ -358,6 +359,14 @@ def main(argv=None):
     ck = torch.load(last_path, map_location=dev, weights_only=False) if resume else None
     if args.resume and not resume and dist_.main:
         log.info("--resume: no %s yet, starting fresh", last_path)
+    if resume and ck["step"] >= args.steps:
+        # A loop that resumes every stage (dagger.py, the reproduce scripts) lands here for each
+        # finished one: loading its data would cost minutes, and writing the summary again
+        # would replace the run's measured speed with that of zero steps.
+        log.info("--resume: %s is at step %d of --steps %d; nothing to train", last_path,
+                 ck["step"], args.steps)
+        dist_.close()
+        return 0
 
     try:
         meta = D.load_metas(args.data)[0]

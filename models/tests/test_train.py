@@ -56,6 +56,18 @@ def test_resume_continues_exactly(dataset_dir, tmp_path):
         {"steps": 6, "lr_decay_from": None, "lr_final": None, "until_step": 6}]
 
 
+def test_resuming_a_finished_run_leaves_it_as_it_is(dataset_dir, tmp_path):
+    out = tmp_path / "done"
+    run(dataset_dir, out, 6)
+    files = ("summary.json", "config.json", "metrics.jsonl", "last.pt")
+    before = {f: (out / f).read_bytes() for f in files}
+    # the data folder is not even read: a missing one does not matter to a finished run
+    argv = ["--data", str(tmp_path / "gone"), "--variant", "geeco-f", "--lambda", "1",
+            "--steps", "6", "--out", str(out), *TINY, "--resume"]
+    assert train.main(argv) == 0
+    assert {f: (out / f).read_bytes() for f in files} == before
+
+
 def test_resume_with_another_schedule_keeps_the_earlier_one(dataset_dir, tmp_path):
     out = tmp_path / "s"
     run(dataset_dir, out, 6, "--lr-decay-from", "2")
