@@ -3,6 +3,15 @@
 //! Shadows and multisampling are off in the scene (`<quality shadowsize="0" offsamples="0"/>`):
 //! on a CPU they cost tens of milliseconds per frame, the rest costs about one. mujoco-rs flips
 //! OpenGL's bottom-up rows, so frames come out upright (row 0 = top).
+//!
+//! A process's cameras take turns at GL: creating, rendering and dropping each hold one
+//! process-wide lock. A process of this crate's binaries has one camera, so the lock is never
+//! contended there; the test harness and a Gym user may put several on threads side by side,
+//! and Debian's Mesa 22.3 software rasterizer once took a general protection fault
+//! (`swrast_dri.so`) on a test thread while other tests rendered beside it.
+
+use std::mem::ManuallyDrop;
+use std::sync::{Mutex, MutexGuard, PoisonError};
 
 use mujoco_rs::prelude::*;
 use mujoco_rs::renderer::MjRenderer;
@@ -21,10 +30,27 @@ pub fn check_res(res: usize) -> Result<usize> {
     }
 }
 
+/// The turn at GL of one camera of this process (see the module's note).
+static GL_TURN: Mutex<()> = Mutex::new(());
+
+fn gl_turn() -> MutexGuard<'static, ()> {
+    // A panic while rendering leaves no GL state half-changed that the next turn depends on.
+    GL_TURN.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
 /// An offscreen renderer bound to `external_camera_1`.
 pub struct Camera {
-    renderer: MjRenderer,
+    /// Dropped in `Drop`, during a GL turn.
+    renderer: ManuallyDrop<MjRenderer>,
     res: usize,
+}
+
+impl Drop for Camera {
+    fn drop(&mut self) {
+        let _turn = gl_turn();
+        // SAFETY: the renderer is dropped once, here, and not used after.
+        unsafe { ManuallyDrop::drop(&mut self.renderer) }
+    }
 }
 
 impl std::fmt::Debug for Camera {
@@ -47,6 +73,7 @@ impl Camera {
                 kind: "camera",
                 name: "external_camera_1".into(),
             })?;
+        let _turn = gl_turn();
         let renderer = MjRenderer::builder()
             .width(res as u32)
             .height(res as u32)
@@ -55,7 +82,10 @@ impl Camera {
             .num_visual_internal_geom(0)
             .camera(MjvCamera::new_fixed(cam))
             .build(model)?;
-        Ok(Self { renderer, res })
+        Ok(Self {
+            renderer: ManuallyDrop::new(renderer),
+            res,
+        })
     }
 
     pub fn res(&self) -> usize {
@@ -64,8 +94,11 @@ impl Camera {
 
     /// Renders the current state; returns `res * res * 3` bytes, RGB, row 0 = top.
     pub fn render(&mut self, sim: &mut Sim) -> Result<&[u8]> {
-        self.renderer.sync_data(sim.data_mut())?;
-        self.renderer.render()?;
+        {
+            let _turn = gl_turn();
+            self.renderer.sync_data(sim.data_mut())?;
+            self.renderer.render()?;
+        }
         Ok(self
             .renderer
             .rgb_flat()
