@@ -7,8 +7,9 @@
 //! A process's cameras take turns at GL: creating, rendering and dropping each hold one
 //! process-wide lock. A process of this crate's binaries has one camera, so the lock is never
 //! contended there; the test harness and a Gym user may put several on threads side by side,
-//! and Debian's Mesa 22.3 software rasterizer once took a general protection fault
-//! (`swrast_dri.so`) on a test thread while other tests rendered beside it.
+//! and Debian's Mesa 22.3 software rasterizer is not safe for that: this crate's tests died
+//! with two test threads inside `mjr_readPixels` at once, one of them faulting in
+//! `swrast_dri.so`.
 
 use std::mem::ManuallyDrop;
 use std::sync::{Mutex, MutexGuard, PoisonError};

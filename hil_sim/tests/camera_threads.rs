@@ -1,10 +1,11 @@
 //! Cameras on several threads of one process, as the test harness runs this crate's tests and
 //! as a Gym user may run environments: each renders exactly what it renders alone.
 //!
-//! Mesa's software rasterizer (Debian's Mesa 22.3) once took a general protection fault in
-//! `swrast_dri.so` on a test thread while other tests rendered beside it; `camera.rs` now
-//! serialises a process's GL work. This test puts many cameras on threads at once, created,
-//! rendering and dropped side by side.
+//! Debian's Mesa 22.3 software rasterizer faulted with two test threads reading pixels at once
+//! (`hil_sim/tests/recording.rs`, about one run in twenty), so `camera.rs` makes a process's
+//! cameras take turns at GL. This test puts cameras on threads at once, created, rendering and
+//! dropped side by side, and checks that the turns change no pixel. It did not reproduce the
+//! fault without the turns (10 runs at 60 frames per camera); the recording tests did.
 
 use std::thread;
 
