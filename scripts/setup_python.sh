@@ -31,17 +31,18 @@ if ! compgen -G "/usr/lib/*/libavcodec.so.*" >/dev/null; then
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends ffmpeg
 fi
 if ! "$PY" -c "import geeco_models, torch, onnx, onnxruntime, safetensors, tqdm, matplotlib, huggingface_hub, pytest, ledataset, torchcodec, av" 2>/dev/null; then
-    # Say so plainly before pip fails half-way with Errno 28 (the install needs about 7 GB).
+    # Say so plainly before pip fails half-way with Errno 28: PyTorch and the rest need about
+    # 8 GB, in .venv and in pip's temporary folder (both on this disk unless TMPDIR is not).
     FREE_GB=$(( $(df --output=avail -k "$ROOT" | tail -n 1) / 1048576 ))
-    if [ "$FREE_GB" -lt 8 ]; then
+    if ! "$PY" -c "import torch" 2>/dev/null && [ "$FREE_GB" -lt 8 ]; then
         echo "setup_python: only ${FREE_GB} GB free on the disk of $ROOT; installing PyTorch and the rest needs about 8 GB" >&2
         exit 1
     fi
     echo "setup_python: installing the Python package models/ into .venv (PyTorch, ONNX, onnxruntime, matplotlib, huggingface_hub, LeRobot's dataset package, pytest)"
     # lerobot-dataset without its declared requirements: they would downgrade numpy (see the
     # lerobot group in models/pyproject.toml); the ones its import needs are in that group.
-    # --no-cache-dir: PyPI's PyTorch wheel brings about 4 GB of CUDA libraries; a cached copy
-    # of the downloads would double the disk this step needs (a CI run once failed on it).
+    # --no-cache-dir: PyPI's PyTorch wheel brings about 4 GB of CUDA libraries; pip's cache
+    # would keep a second copy of the downloads (a CI run once ran out of disk in this step).
     "$PY" -m pip install -q --no-cache-dir --no-deps lerobot-dataset==0.4.4
     "$PY" -m pip install -q --no-cache-dir -e "./models[test,lerobot]"
 fi

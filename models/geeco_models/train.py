@@ -243,6 +243,17 @@ def warm_start_weights(path: str, model) -> dict:
     return init
 
 
+def _finished(summary_path: str) -> bool:
+    """Whether a run's summary.json says it ran to its --steps (a run killed before writing it,
+    or interrupted, is not finished: resuming it writes the summary)."""
+    try:
+        with open(summary_path) as f:
+            s = json.load(f)
+    except (OSError, ValueError):
+        return False
+    return not s.get("interrupted", True) and s.get("step", 0) >= s.get("steps_target", math.inf)
+
+
 def data_paths(data: list[str]) -> str | list[str]:
     """The --data folders as absolute paths: one as a string (as configs have always held it),
     several as a list."""
@@ -359,14 +370,6 @@ def main(argv=None):
     ck = torch.load(last_path, map_location=dev, weights_only=False) if resume else None
     if args.resume and not resume and dist_.main:
         log.info("--resume: no %s yet, starting fresh", last_path)
-    if resume and ck["step"] >= args.steps:
-        # A loop that resumes every stage (dagger.py, the reproduce scripts) lands here for each
-        # finished one: loading its data would cost minutes, and writing the summary again
-        # would replace the run's measured speed with that of zero steps.
-        log.info("--resume: %s is at step %d of --steps %d; nothing to train", last_path,
-                 ck["step"], args.steps)
-        dist_.close()
-        return 0
 
     try:
         meta = D.load_metas(args.data)[0]
@@ -374,6 +377,27 @@ def main(argv=None):
         raise SystemExit(f"--data: {e}") from e
     if int(meta["res"]) != args.res:
         raise SystemExit(f"--res {args.res} but the dataset {args.data[0]} is recorded at {meta['res']} px")
+    net_cfg = NetConfig(variant=args.variant, res=args.res, width=args.width, hidden=args.hidden)
+    # What a resume must share with the run it continues (from meta.json alone: cheap).
+    compat = {"variant": args.variant, "res": args.res, "width": args.width, "hidden": args.hidden,
+              "k": net_cfg.k, "lam": args.lam, "batch": args.batch, "seq_len": args.seq_len,
+              "lr": args.lr, "seed": args.seed, "clip_dee": args.clip_dee,
+              "dataset": D.dataset_id(args.data)}
+    old = None
+    if resume:
+        with open(cfg_path) as f:
+            old = json.load(f)
+        bad = [k for k in COMPAT_KEYS if old.get(k) != compat[k]]
+        if bad:
+            raise SystemExit(f"--resume: {', '.join(bad)} differ from {cfg_path}; use a new --out")
+        if ck["step"] >= args.steps and _finished(os.path.join(args.out, "summary.json")):
+            # A loop that resumes every stage (dagger.py, the reproduce scripts) lands here for
+            # each finished one: loading its data would cost minutes, and writing the summary
+            # again would replace the run's measured speed with that of zero steps.
+            log.info("--resume: %s is at step %d of --steps %d; nothing to train", last_path,
+                     ck["step"], args.steps)
+            dist_.close()
+            return 0
     precompute = {"auto": "auto", "yes": True, "no": False}[args.precompute]
     ds = D.DemoDataset(args.data, "train", args.variant, precompute=precompute,
                        max_episodes=args.max_train_episodes, clip_dee=args.clip_dee)
@@ -385,15 +409,12 @@ def main(argv=None):
         vds = None
 
     channels_last = {"auto": dev.type == "cpu", "yes": True, "no": False}[args.channels_last]
-    net_cfg = NetConfig(variant=args.variant, res=args.res, width=args.width, hidden=args.hidden)
     init_from = os.path.abspath(args.init_from) if args.init_from else None
     run_cfg = {
-        "variant": args.variant, "res": args.res, "width": args.width, "hidden": args.hidden,
-        "k": net_cfg.k, "lam": args.lam, "batch": args.batch, "seq_len": args.seq_len,
-        "lr": args.lr, "seed": args.seed, "clip_dee": args.clip_dee, "steps": args.steps,
+        **compat, "steps": args.steps,
         "lr_decay_from": args.lr_decay_from,
         "lr_final": args.lr_final if args.lr_decay_from is not None else None,
-        "data": data_paths(args.data), "dataset": D.dataset_id(args.data),
+        "data": data_paths(args.data),
         "scenario": meta.get("scenario"), "train_episodes": ds.n_episodes,
         "train_windows": len(ds), "val_episodes": vds.n_episodes if vds else 0,
         "skipped_episodes": [list(x) for x in ds.skipped + (vds.skipped if vds else [])],
@@ -408,11 +429,6 @@ def main(argv=None):
                  "data": [os.path.abspath(d) for d in args.data], "init_from": init_from},
     }
     if resume:
-        with open(cfg_path) as f:
-            old = json.load(f)
-        bad = [k for k in COMPAT_KEYS if old.get(k) != run_cfg.get(k)]
-        if bad:
-            raise SystemExit(f"--resume: {', '.join(bad)} differ from {cfg_path}; use a new --out")
         run_cfg["resumed_from_steps"] = old.get("steps")
         # a resume may change the schedule (more steps, another decay): keep the earlier ones
         history = list(old.get("earlier_schedules", []))

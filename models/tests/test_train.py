@@ -56,16 +56,30 @@ def test_resume_continues_exactly(dataset_dir, tmp_path):
         {"steps": 6, "lr_decay_from": None, "lr_final": None, "until_step": 6}]
 
 
-def test_resuming_a_finished_run_leaves_it_as_it_is(dataset_dir, tmp_path):
+def test_resuming_a_finished_run_leaves_it_as_it_is(dataset_dir, tmp_path, monkeypatch):
     out = tmp_path / "done"
     run(dataset_dir, out, 6)
     files = ("summary.json", "config.json", "metrics.jsonl", "last.pt")
     before = {f: (out / f).read_bytes() for f in files}
-    # the data folder is not even read: a missing one does not matter to a finished run
-    argv = ["--data", str(tmp_path / "gone"), "--variant", "geeco-f", "--lambda", "1",
-            "--steps", "6", "--out", str(out), *TINY, "--resume"]
-    assert train.main(argv) == 0
+
+    def no_loading(*a, **k):
+        raise AssertionError("a finished run's episodes must not be loaded")
+
+    monkeypatch.setattr(train.D, "DemoDataset", no_loading)
+    run(dataset_dir, out, 6, "--resume")
     assert {f: (out / f).read_bytes() for f in files} == before
+    # still checked against the run it would continue
+    try:
+        run(dataset_dir, out, 6, "--resume", "--seq-len", "2")
+    except SystemExit as e:
+        assert "seq_len" in str(e)
+    else:
+        raise AssertionError("a finished run resumed with another seq_len must be refused")
+    monkeypatch.undo()
+    # a run killed before it wrote its summary is not finished: the resume writes it
+    (out / "summary.json").unlink()
+    run(dataset_dir, out, 6, "--resume")
+    assert json.load(open(out / "summary.json"))["step"] == 6
 
 
 def test_resume_with_another_schedule_keeps_the_earlier_one(dataset_dir, tmp_path):
