@@ -2,6 +2,7 @@ import json
 import os
 
 import numpy as np
+import pytest
 import torch
 
 from geeco_models import train
@@ -68,13 +69,6 @@ def test_resuming_a_finished_run_leaves_it_as_it_is(dataset_dir, tmp_path, monke
     monkeypatch.setattr(train.D, "DemoDataset", no_loading)
     run(dataset_dir, out, 6, "--resume")
     assert {f: (out / f).read_bytes() for f in files} == before
-    # still checked against the run it would continue
-    try:
-        run(dataset_dir, out, 6, "--resume", "--seq-len", "2")
-    except SystemExit as e:
-        assert "seq_len" in str(e)
-    else:
-        raise AssertionError("a finished run resumed with another seq_len must be refused")
     monkeypatch.undo()
     # a run killed before it wrote its summary is not finished: the resume writes it
     (out / "summary.json").unlink()
@@ -97,12 +91,9 @@ def test_resume_with_another_schedule_keeps_the_earlier_one(dataset_dir, tmp_pat
 def test_resume_refuses_other_config(dataset_dir, tmp_path):
     out = tmp_path / "c"
     run(dataset_dir, out, 2)
-    try:
-        run(dataset_dir, out, 4, "--resume", "--seq-len", "2")
-    except SystemExit as e:
-        assert "seq_len" in str(e)
-    else:
-        raise AssertionError("resume with a different seq_len must fail")
+    for steps in (4, 2):  # a run to go on, and a finished one
+        with pytest.raises(SystemExit, match="seq_len"):
+            run(dataset_dir, out, steps, "--resume", "--seq-len", "2")
 
 
 def test_bf16_autocast_warm_start_and_kept_snapshots(dataset_dir, tmp_path):
