@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import sys
 import warnings
@@ -210,8 +211,10 @@ def load_onnx(path: str, tol: float = 1e-4):
         hidden = int(weights["net.cell.hh.weight"].shape[1])
     except KeyError as e:
         raise ValueError(f"{path}: no initialiser {e}; expected a geeco_models export") from e
+    unshuffle = math.isqrt(first.shape[1] // 3)  # conv1 reads 3 unshuffle^2 channels
     cfg = NetConfig(variant=meta["geeco.variant"], res=int(meta["geeco.res"]),
                     k=int(meta["geeco.k"]), width=first.shape[0] / FILTERS[0], hidden=hidden,
+                    unshuffle=unshuffle,
                     aux_centre=tuple(float(x) for x in weights["net.aux_centre"]),
                     aux_scale=float(weights["net.aux_scale"]))
     net = build(cfg)

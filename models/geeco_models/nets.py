@@ -15,7 +15,14 @@ the table, n = the number of ceil-halvings that take R down to 2:
     R =  16: 4 layers, strides 1,2,2,2,         filters 32,48,64,128                 -> 2x2x128
 
 i.e. "drop stride-2 layers" drops them from the end of the table, so that for R >= 64 the output
-is 2 x 2 x 256 exactly as in the paper. TF SAME padding: out = ceil(in / s), total padding
+is 2 x 2 x 256 exactly as in the paper.
+
+Unshuffle (ours, not the paper's): with ``unshuffle`` f > 1 the encoder first rearranges each
+f x f block of pixels into channels (space-to-depth, torch's pixel_unshuffle), so a res-px image
+becomes a (res / f)-px grid of 3 f^2 channels and the layers above are those of res / f. A 128 px
+network with f = 2 thus has the 64 px network's shape but for conv1's input channels, and starts
+from a trained 64 px network exactly (``lift_unshuffle``): the finer pixels reach conv1 while
+everything above it runs at the 64 px cost (docs/network.md, "Resolution"). TF SAME padding: out = ceil(in / s), total padding
 max((out - 1) s + 3 - in, 0), the smaller half before: stride 1 pads (1, 1); stride 2 on an even
 size pads (0 before, 1 after); on an odd size (1, 1). ``width`` multiplies every filter count
 (tiny test models use width 1/16).
@@ -93,6 +100,7 @@ class NetConfig:
     width: float = 1.0
     hidden: int = 128
     k: int = K_DEFAULT
+    unshuffle: int = 1  # space-to-depth factor before conv1 (module docstring)
     aux_centre: tuple = field(default_factory=lambda: AUX_CENTRE)
     aux_scale: float = AUX_SCALE
 
@@ -152,12 +160,20 @@ class SameConv(nn.Module):
         return F.relu(self.conv(x))
 
 
+def grid_res(res: int, unshuffle: int) -> int:
+    """The size conv1 sees: ``res`` px after an ``unshuffle`` x ``unshuffle`` space-to-depth."""
+    if unshuffle < 1 or res % unshuffle:
+        raise ValueError(f"unshuffle {unshuffle} does not divide the resolution {res}")
+    return res // unshuffle
+
+
 class Encoder(nn.Module):
-    def __init__(self, res: int, width: float = 1.0, cin: int = 3):
+    def __init__(self, res: int, width: float = 1.0, unshuffle: int = 1):
         super().__init__()
-        self.plan = encoder_plan(res, width)
+        self.unshuffle = unshuffle
+        self.plan = encoder_plan(grid_res(res, unshuffle), width)
         layers = []
-        c = cin
+        c = 3 * unshuffle * unshuffle
         for (_, f, s, b, a, _) in self.plan:
             layers.append(SameConv(c, f, s, b, a))
             c = f
@@ -165,7 +181,13 @@ class Encoder(nn.Module):
         self.out_channels = c
 
     def forward(self, x):  # x in [0, 1], [N, 3, R, R] -> [N, C, 2, 2]
-        return self.layers(x * 2.0 - 1.0)
+        x = x * 2.0 - 1.0
+        f = self.unshuffle
+        if f > 1:  # reshape + transpose (pixel_unshuffle's channel order): plain ops for tract
+            n, c, h, w = x.shape
+            x = x.reshape(n, c, h // f, f, w // f, f).permute(0, 1, 3, 5, 2, 4)
+            x = x.reshape(n, c * f * f, h // f, w // f)
+        return self.layers(x)
 
 
 class LSTMCellExplicit(nn.Module):
@@ -217,11 +239,12 @@ class GeecoNet(nn.Module):
         self.cfg = cfg
         v = cfg.variant
         blocks = STATE_BLOCKS[v]
-        self.enc_obs = Encoder(cfg.res, cfg.width)
+        enc = lambda: Encoder(cfg.res, cfg.width, cfg.unshuffle)
+        self.enc_obs = enc()
         if "dyn" in blocks:
-            self.enc_dyn = Encoder(cfg.res, cfg.width)
+            self.enc_dyn = enc()
         if "diff" in blocks:
-            self.enc_diff = Encoder(cfg.res, cfg.width)
+            self.enc_diff = enc()
         self.enc_channels = self.enc_obs.out_channels
         ch = sum(_block_channels(b, self.enc_channels) for b in blocks)
         self.state_channels = ch
@@ -337,6 +360,23 @@ def transfer_weights(src: dict, src_variant: str, dst: GeecoNet) -> tuple[dict, 
             fresh.append(f"{ih}[{block}]")
     out[ih] = w
     return out, fresh
+
+
+FIRST_CONV = ".layers.0.conv.weight"  # each encoder's conv1, e.g. enc_obs.layers.0.conv.weight
+
+
+def lift_unshuffle(src: dict, factor: int) -> dict:
+    """A state dict of an ``unshuffle`` 1 network as one of ``unshuffle`` = ``factor`` at
+    ``factor`` times its resolution that computes the same function of the block-averaged image:
+    each conv1 weight of input channel c is spread, divided by factor^2, over the factor^2
+    channels that space-to-depth makes of c (conv1 is linear, so conv1'(unshuffle(x)) =
+    conv1(avgpool(x)); padding stays zero in both). Everything else is shared unchanged."""
+    out = {}
+    for name, t in src.items():
+        if name.endswith(FIRST_CONV) and factor > 1:
+            t = t.repeat_interleave(factor * factor, dim=1) / (factor * factor)
+        out[name] = t.clone()
+    return out
 
 
 def build(cfg: NetConfig | dict | None = None, **kw) -> GeecoNet:

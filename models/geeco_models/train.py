@@ -43,12 +43,13 @@ import numpy as np
 import torch
 
 from . import data as D
-from .nets import VARIANTS, NetConfig, build, count_params, loss_fn, transfer_weights
+from .nets import (VARIANTS, NetConfig, build, count_params, grid_res, lift_unshuffle, loss_fn,
+                   transfer_weights)
 
 log = logging.getLogger("geeco_models.train")
 
-COMPAT_KEYS = ("variant", "res", "width", "hidden", "k", "lam", "batch", "seq_len", "lr", "seed",
-               "clip_dee", "dataset")  # the saved data streams index this dataset's episodes
+COMPAT_KEYS = ("variant", "res", "unshuffle", "width", "hidden", "k", "lam", "batch", "seq_len",
+               "lr", "seed", "clip_dee", "dataset")  # the saved data streams index this dataset's episodes
 SCHEDULE_KEYS = ("steps", "lr_decay_from", "lr_final")  # what a resume may change
 
 
@@ -129,6 +130,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="decay the lr linearly from --lr at STEP to --lr-final at --steps")
     p.add_argument("--lr-final", type=float, default=1e-5, help="lr at --steps when decaying")
     p.add_argument("--width", type=float, default=1.0, help="encoder filter multiplier")
+    p.add_argument("--unshuffle", type=int, default=1, metavar="F",
+                   help="space-to-depth factor before conv1: the encoders run the layers of "
+                        "res / F on 3 F^2 channels; --init-from a model at res / F with F 1 "
+                        "starts from it exactly (docs/network.md, \"Resolution\")")
     p.add_argument("--hidden", type=int, default=128, help="LSTM / FC size")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--val-every", type=int, default=1000)
@@ -201,7 +206,7 @@ class Dist:
             dist.destroy_process_group()
 
 
-SIZE_KEYS = ("res", "width", "hidden", "k")
+SIZE_KEYS = ("grid", "width", "hidden", "k")  # grid: the size conv1 sees, res / unshuffle
 INIT_KEYS = ("init_from_step", "init_from_dataset", "init_from_variant", "init_fresh")
 AUX_KEYS = ("aux_centre", "aux_scale")
 
@@ -227,13 +232,21 @@ def warm_start_weights(path: str, model) -> dict:
         init = {"model": ck["model"], "step": ck.get("step"),
                 "dataset": (ck.get("config") or {}).get("dataset")}
     ours = model.cfg.to_dict()
+    theirs = {"unshuffle": 1, **theirs}  # networks saved before unshuffle existed
+    for d in (theirs, ours):
+        d["grid"] = d["res"] // d["unshuffle"] if d.get("res") else None
     # the aux frame to float32 precision: an .onnx stores it as float32
     same_aux = all(np.allclose(theirs.get(k, np.nan), ours[k], atol=1e-6) for k in AUX_KEYS)
     if any(theirs.get(k) != ours[k] for k in SIZE_KEYS) or not same_aux:
-        keys = ("variant",) + SIZE_KEYS + AUX_KEYS
+        keys = ("variant", "res", "unshuffle") + SIZE_KEYS + AUX_KEYS
         raise SystemExit(f"--init-from {path}: its network {({k: theirs.get(k) for k in keys})} "
                          f"differs from this run's {({k: ours[k] for k in keys})}")
     init["variant"], init["fresh"] = theirs.get("variant"), []
+    if theirs["unshuffle"] != ours["unshuffle"]:
+        if theirs["unshuffle"] != 1:
+            raise SystemExit(f"--init-from {path}: unshuffle {theirs['unshuffle']} cannot become "
+                             f"{ours['unshuffle']}; only a network without unshuffle lifts")
+        init["model"] = lift_unshuffle(init["model"], ours["unshuffle"])
     if init["variant"] != ours["variant"]:
         try:
             init["model"], init["fresh"] = transfer_weights(init["model"], init["variant"], model)
@@ -377,9 +390,15 @@ def main(argv=None):
         raise SystemExit(f"--data: {e}") from e
     if int(meta["res"]) != args.res:
         raise SystemExit(f"--res {args.res} but the dataset {args.data[0]} is recorded at {meta['res']} px")
-    net_cfg = NetConfig(variant=args.variant, res=args.res, width=args.width, hidden=args.hidden)
+    try:
+        net_cfg = NetConfig(variant=args.variant, res=args.res, width=args.width,
+                            hidden=args.hidden, unshuffle=args.unshuffle)
+        grid_res(args.res, args.unshuffle)
+    except ValueError as e:
+        raise SystemExit(f"--unshuffle: {e}") from e
     # What a resume must share with the run it continues (from meta.json alone: cheap).
-    compat = {"variant": args.variant, "res": args.res, "width": args.width, "hidden": args.hidden,
+    compat = {"variant": args.variant, "res": args.res, "unshuffle": args.unshuffle,
+              "width": args.width, "hidden": args.hidden,
               "k": net_cfg.k, "lam": args.lam, "batch": args.batch, "seq_len": args.seq_len,
               "lr": args.lr, "seed": args.seed, "clip_dee": args.clip_dee,
               "dataset": D.dataset_id(args.data)}

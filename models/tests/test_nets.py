@@ -2,8 +2,9 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from geeco_models.nets import (VARIANTS, Encoder, build, count_params, encoder_plan, loss_fn,
-                               state_columns, tf_same_pads, transfer_weights)
+from geeco_models.nets import (VARIANTS, Encoder, build, count_params, encoder_plan,
+                               lift_unshuffle, loss_fn, state_columns, tf_same_pads,
+                               transfer_weights)
 
 
 @pytest.mark.parametrize("res,layers", [(16, 4), (32, 5), (64, 6), (128, 7), (256, 8)])
@@ -156,3 +157,32 @@ def test_transfer_refuses_an_lstm_input_of_another_size():
     dst = build(variant="geeco-d", res=16, width=1 / 4, hidden=16)
     with pytest.raises(ValueError, match="cell.ih.weight"):
         transfer_weights(src.state_dict(), "geeco-f", dst)
+
+
+def test_unshuffle_encoder_runs_the_layers_of_the_smaller_grid():
+    enc = Encoder(32, width=1 / 8, unshuffle=2)
+    assert enc.plan == encoder_plan(16, 1 / 8)
+    assert enc.layers[0].conv.in_channels == 12
+    assert enc(torch.rand(2, 3, 32, 32)).shape == (2, enc.out_channels, 2, 2)
+    with pytest.raises(ValueError, match="unshuffle 3 does not divide the resolution 32"):
+        Encoder(32, unshuffle=3)
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_lifted_network_equals_the_small_one_on_block_averaged_images(variant):
+    """A 16 px network lifted to 32 px with unshuffle 2 computes, on any 32 px input, what the
+    16 px network computes on that input averaged over 2 x 2 blocks: the warm start changes
+    nothing until training does."""
+    torch.manual_seed(1)
+    small = build(variant=variant, res=16, width=1 / 8, hidden=16).eval()
+    big = build(variant=variant, res=32, width=1 / 8, hidden=16, unshuffle=2).eval()
+    big.load_state_dict(lift_unshuffle(small.state_dict(), 2))
+    inp = inputs(big, 2, 3)
+    pooled = {k: (F.avg_pool2d(v.flatten(0, -4), 2).reshape(*v.shape[:-2], 16, 16)
+                  if v.dim() >= 5 else v) for k, v in inp.items()}
+    h, c = small.zero_state(2)
+    with torch.no_grad():
+        a, _, _ = small(pooled, h, c)
+        b, _, _ = big(inp, h, c)
+    for k in a:
+        assert torch.allclose(a[k], b[k], atol=1e-5), k

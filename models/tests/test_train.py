@@ -169,6 +169,32 @@ def test_init_from_onnx_starts_from_the_exported_weights(dataset_dir, tmp_path):
         raise AssertionError("--init-from an .onnx of another network must fail")
 
 
+def test_init_from_a_half_resolution_network_lifts_it_by_unshuffle(dataset_dir, tmp_path):
+    from geeco_models import synth
+    from geeco_models.export import load_onnx, main as export_main
+    from geeco_models.nets import lift_unshuffle
+
+    base, warm = tmp_path / "base16", tmp_path / "warm32"
+    run(dataset_dir, base, 2)
+    data32 = str(tmp_path / "demos32")
+    synth.write_dataset(data32, n_episodes=8, res=32, steps=20, seed=3)
+    tiny32 = [*TINY[TINY.index("--width"):], "--res", "32", "--unshuffle", "2"]
+    argv = ["--data", data32, "--variant", "geeco-f", "--steps", "0", "--out", str(warm),
+            "--init-from", str(base / "best.pt"), *tiny32]
+    assert train.main(argv) == 0
+    w16 = torch.load(base / "best.pt", weights_only=False)["model"]
+    w32 = torch.load(warm / "last.pt", weights_only=False)["model"]
+    for k, t in lift_unshuffle(w16, 2).items():
+        assert torch.equal(t, w32[k]), k
+    assert json.load(open(warm / "config.json"))["unshuffle"] == 2
+    onnx_path = tmp_path / "warm32.onnx"  # the export keeps it: conv1 reads 12 channels
+    assert export_main(["--ckpt", str(warm / "last.pt"), "--out", str(onnx_path)]) == 0
+    assert load_onnx(str(onnx_path))[0].cfg.unshuffle == 2
+    with pytest.raises(SystemExit, match="unshuffle 3 does not divide the resolution 32"):
+        train.main(["--data", data32, "--steps", "0", "--out", str(tmp_path / "bad"),
+                    *tiny32[:-1], "3"])
+
+
 def test_lr_schedule_is_constant_then_linear():
     assert train.lr_at(0, 1e-4, 100, None, 1e-5) == 1e-4
     assert train.lr_at(99, 1e-4, 100, None, 1e-5) == 1e-4
