@@ -69,8 +69,16 @@ fn dynamic_images_match_python() {
 
 #[test]
 fn tiny_models_match_pytorch_in_the_rust_runtime() {
-    for variant in ["geeco-f", "geeco-d", "geeco-r", "e2evmc"] {
-        let fx_path = data(&format!("tiny_{variant}.parity.json"));
+    // tiny32u2: 32 px with the unshuffle (space-to-depth) stem before conv1 (docs/network.md,
+    // "Resolution"), so the runtime's reshape-transpose and 12-channel conv1 are checked too.
+    for (tag, variant) in [
+        ("tiny", "geeco-f"),
+        ("tiny", "geeco-d"),
+        ("tiny", "geeco-r"),
+        ("tiny", "e2evmc"),
+        ("tiny32u2", "geeco-f"),
+    ] {
+        let fx_path = data(&format!("{tag}_{variant}.parity.json"));
         let fx: Value = serde_json::from_str(&std::fs::read_to_string(&fx_path).unwrap()).unwrap();
         let tol = fx["tolerance"].as_f64().unwrap() as f32;
         assert!(tol <= 1e-4);
@@ -114,7 +122,7 @@ fn tiny_models_match_pytorch_in_the_rust_runtime() {
             for (name, d) in checks {
                 assert!(
                     d <= tol,
-                    "{variant} {}: {name} differs by {d}",
+                    "{tag}_{variant} {}: {name} differs by {d}",
                     case["name"]
                 );
             }

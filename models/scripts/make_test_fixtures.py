@@ -13,6 +13,8 @@ Writes into tests/data/:
 * tiny64_geeco-f.onnx: the same tiny architecture at 64 px (6 conv layers), for tick-allocation
   tests of the runtime; no parity file (its inputs would make a large JSON; the res-16 files
   cover the same operators).
+* tiny32u2_geeco-f.onnx (+ .parity.json): the tiny GEECO-F at 32 px with unshuffle 2 (a
+  space-to-depth stem before conv1: conv1 reads 12 channels on a 16 px grid).
 * dynimg_parity.json: random uint8 frames (H = 2, 3, 4, 5, 8, 16, plus left-padded and
   constant-buffer cases) and the dynamic image before ("raw") and after ("normalised") the
   min-max normalisation. Rust must match within "tolerance" (1e-5).
@@ -79,9 +81,10 @@ def rounded_inputs(net, seed, zero_state):
     return xs
 
 
-def make_model(variant, out_dir, seed, res=TINY["res"], tag="tiny", parity=True):
+def make_model(variant, out_dir, seed, res=TINY["res"], tag="tiny", parity=True, unshuffle=1):
     torch.manual_seed(seed)
-    net = build(variant=variant, res=res, width=TINY["width"], hidden=TINY["hidden"]).eval()
+    net = build(variant=variant, res=res, width=TINY["width"], hidden=TINY["hidden"],
+                unshuffle=unshuffle).eval()
     # larger-than-default head weights so the outputs span a useful range for the parity check
     with torch.no_grad():
         for head in (net.head_dee, net.head_grip, net.head_aux_ee, net.head_aux_obj):
@@ -106,7 +109,7 @@ def make_model(variant, out_dir, seed, res=TINY["res"], tag="tiny", parity=True)
             "outputs": {n: arr(o) for n, o in zip(OUTPUT_NAMES, ref)},
             "onnxruntime_max_abs_diff": d,
         })
-    doc = {"onnx": onnx_name, "variant": variant, "res": res, "k": net.cfg.k,
+    doc = {"onnx": onnx_name, "variant": variant, "res": res, "unshuffle": unshuffle, "k": net.cfg.k,
            "hidden": net.cfg.hidden, "width": net.cfg.width, "tolerance": 1e-4,
            "generated_by": "models/scripts/make_test_fixtures.py", "seed": seed,
            "note": "outputs are PyTorch's; aux_ee/aux_obj in world metres", "cases": cases}
@@ -171,6 +174,7 @@ def main(argv=None):
     for i, v in enumerate(VARIANTS):
         make_model(v, out, seed=10 + i)
     make_model("geeco-f", out, seed=20, res=64, tag="tiny64", parity=False)
+    make_model("geeco-f", out, seed=30, res=32, tag="tiny32u2", unshuffle=2)
     make_dynimg(out)
     return 0
 
