@@ -69,14 +69,15 @@ fn dynamic_images_match_python() {
 
 #[test]
 fn tiny_models_match_pytorch_in_the_rust_runtime() {
-    // tiny32u2: 32 px with the unshuffle (space-to-depth) stem before conv1 (docs/network.md,
-    // "Resolution"), so the runtime's reshape-transpose and 12-channel conv1 are checked too.
+    // tinyu2: the tiny GEECO-F with the unshuffle (space-to-depth) stem before conv1
+    // (docs/network.md, "Resolution"), so the runtime's reshape-transpose and 12-channel conv1
+    // are checked too.
     for (tag, variant) in [
         ("tiny", "geeco-f"),
         ("tiny", "geeco-d"),
         ("tiny", "geeco-r"),
         ("tiny", "e2evmc"),
-        ("tiny32u2", "geeco-f"),
+        ("tinyu2", "geeco-f"),
     ] {
         let fx_path = data(&format!("{tag}_{variant}.parity.json"));
         let fx: Value = serde_json::from_str(&std::fs::read_to_string(&fx_path).unwrap()).unwrap();

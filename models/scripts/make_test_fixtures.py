@@ -13,8 +13,8 @@ Writes into tests/data/:
 * tiny64_geeco-f.onnx: the same tiny architecture at 64 px (6 conv layers), for tick-allocation
   tests of the runtime; no parity file (its inputs would make a large JSON; the res-16 files
   cover the same operators).
-* tiny32u2_geeco-f.onnx (+ .parity.json): the tiny GEECO-F at 32 px with unshuffle 2 (a
-  space-to-depth stem before conv1: conv1 reads 12 channels on a 16 px grid).
+* tinyu2_geeco-f.onnx (+ .parity.json): the tiny GEECO-F with unshuffle 2 (a
+  space-to-depth stem before conv1: conv1 reads 12 channels on an 8 px grid).
 * dynimg_parity.json: random uint8 frames (H = 2, 3, 4, 5, 8, 16, plus left-padded and
   constant-buffer cases) and the dynamic image before ("raw") and after ("normalised") the
   min-max normalisation. Rust must match within "tolerance" (1e-5).
@@ -174,7 +174,7 @@ def main(argv=None):
     for i, v in enumerate(VARIANTS):
         make_model(v, out, seed=10 + i)
     make_model("geeco-f", out, seed=20, res=64, tag="tiny64", parity=False)
-    make_model("geeco-f", out, seed=30, res=32, tag="tiny32u2", unshuffle=2)
+    make_model("geeco-f", out, seed=30, tag="tinyu2", unshuffle=2)
     make_dynimg(out)
     return 0
 
