@@ -10,10 +10,10 @@ the file with onnxruntime and refused unless both agree.
 Graph: static shapes, batch 1, opset 17 (torch's dynamo exporter writes opset 18; the optimised
 graph holds only Conv (TF-SAME padding folded into its asymmetric ``pads``), Relu, MatMul/Gemm,
 Add, Mul, Sub, Sigmoid, Tanh, Slice, Reshape, Unsqueeze, Expand, Concat, and Transpose in a model
-with the unshuffle stem (nets.py), which onnx's version
-converter takes down to 17). The aux outputs are de-normalised inside the graph, so they are world
-coordinates in metres (``geeco.aux_frame = world``). After writing, the file is checked with
-onnx.checker and run with onnxruntime against PyTorch on random inputs.
+with the unshuffle stem (nets.py), which onnx's version converter takes down to 17). The aux
+outputs are de-normalised inside the graph, so they are world coordinates in metres
+(``geeco.aux_frame = world``). After writing, the file is checked with onnx.checker and run with
+onnxruntime against PyTorch on random inputs.
 """
 
 from __future__ import annotations

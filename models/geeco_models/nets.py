@@ -15,17 +15,17 @@ the table, n = the number of ceil-halvings that take R down to 2:
     R =  16: 4 layers, strides 1,2,2,2,         filters 32,48,64,128                 -> 2x2x128
 
 i.e. "drop stride-2 layers" drops them from the end of the table, so that for R >= 64 the output
-is 2 x 2 x 256 exactly as in the paper.
+is 2 x 2 x 256 exactly as in the paper. TF SAME padding: out = ceil(in / s), total padding
+max((out - 1) s + 3 - in, 0), the smaller half before: stride 1 pads (1, 1); stride 2 on an even
+size pads (0 before, 1 after); on an odd size (1, 1). ``width`` multiplies every filter count
+(tiny test models use width 1/16).
 
 Unshuffle (ours, not the paper's): with ``unshuffle`` f > 1 the encoder first rearranges each
 f x f block of pixels into channels (space-to-depth, torch's pixel_unshuffle), so a res-px image
 becomes a (res / f)-px grid of 3 f^2 channels and the layers above are those of res / f. A 128 px
 network with f = 2 thus has the 64 px network's shape but for conv1's input channels, and starts
 from a trained 64 px network exactly (``lift_unshuffle``): the finer pixels reach conv1 while
-everything above it runs at the 64 px cost (docs/network.md, "Resolution"). TF SAME padding: out = ceil(in / s), total padding
-max((out - 1) s + 3 - in, 0), the smaller half before: stride 1 pads (1, 1); stride 2 on an even
-size pads (0 before, 1 after); on an odd size (1, 1). ``width`` multiplies every filter count
-(tiny test models use width 1/16).
+everything above it runs at the 64 px cost (docs/network.md, "Resolution").
 
 Images enter the encoders in [0, 1] (contracts §2); the encoder maps them to [-1, 1] first.
 

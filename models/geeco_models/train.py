@@ -48,8 +48,9 @@ from .nets import (VARIANTS, NetConfig, build, count_params, grid_res, lift_unsh
 
 log = logging.getLogger("geeco_models.train")
 
+# the saved data streams index this dataset's episodes
 COMPAT_KEYS = ("variant", "res", "unshuffle", "width", "hidden", "k", "lam", "batch", "seq_len",
-               "lr", "seed", "clip_dee", "dataset")  # the saved data streams index this dataset's episodes
+               "lr", "seed", "clip_dee", "dataset")
 SCHEDULE_KEYS = ("steps", "lr_decay_from", "lr_final")  # what a resume may change
 
 
