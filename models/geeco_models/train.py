@@ -391,12 +391,12 @@ def main(argv=None):
         raise SystemExit(f"--data: {e}") from e
     if int(meta["res"]) != args.res:
         raise SystemExit(f"--res {args.res} but the dataset {args.data[0]} is recorded at {meta['res']} px")
-    try:
-        net_cfg = NetConfig(variant=args.variant, res=args.res, width=args.width,
-                            hidden=args.hidden, unshuffle=args.unshuffle)
+    try:  # refused here, before any episode is loaded, rather than when the network is built
         grid_res(args.res, args.unshuffle)
     except ValueError as e:
         raise SystemExit(f"--unshuffle: {e}") from e
+    net_cfg = NetConfig(variant=args.variant, res=args.res, width=args.width, hidden=args.hidden,
+                        unshuffle=args.unshuffle)
     # What a resume must share with the run it continues (from meta.json alone: cheap).
     compat = {"variant": args.variant, "res": args.res, "unshuffle": args.unshuffle,
               "width": args.width, "hidden": args.hidden,
