@@ -37,7 +37,7 @@ select_model f-pick-64-dart3k goal2cube2-pick "$RUNS/base2-$MODEL.onnx" \
     step_12000.pt step_16000.pt last.pt "$RUNS/base-$MODEL.onnx"
 
 # 4. A polish on the same data in float32 at a fifth of stage 3's first learning rate, held for
-#    4000 steps (GEECO-D's recipe; RESULTS.md, "A low-lr polish"), selected against stage 3 on
+#    4000 steps (GEECO-D's recipe; docs/experiments.md, "A low-lr polish"), selected against stage 3 on
 #    200 validation trials.
 train f-pick-64-polish --data data/goal2cube2-pick-64-dart3k "${F64[@]}" --threads 1 --amp off \
     --steps 4000 --lr 2e-5 --init-from "$RUNS/base2-$MODEL.onnx" --keep-every 2000 --val-every 2000
@@ -45,7 +45,7 @@ TRIALS=200 select_model f-pick-64-polish goal2cube2-pick "$RUNS/base3-$MODEL.onn
     step_4000.pt "$RUNS/base2-$MODEL.onnx"
 
 # 5. Stage 3's schedule once more, shortened to 16000 steps, from the polished model (the pair
-#    that lifted GEECO-D; RESULTS.md, "The stage-and-polish pair"). Its end is not selected on
+#    that lifted GEECO-D; docs/experiments.md, "The stage-and-polish pair"). Its end is not selected on
 #    its own: the polish below starts from it.
 train f-pick-64-pair-stage --data data/goal2cube2-pick-64-dart3k "${F64[@]}" --threads 1 \
     --amp bf16 --steps 16000 --lr 1e-4 --lr-decay-from 8000 --lr-final 1e-5 \
