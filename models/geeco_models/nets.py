@@ -322,9 +322,6 @@ class GeecoNet(nn.Module):
     def aux_to_world(self, a):
         return a * self.aux_scale + self.aux_centre
 
-    def aux_to_norm(self, a):
-        return (a - self.aux_centre) / self.aux_scale
-
     def zero_state(self, b, device=None):
         z = torch.zeros(b, self.cfg.hidden, device=device)
         return z, z.clone()

@@ -6,7 +6,7 @@
 On-policy data (``hil_sim collect``) is labelled by the relabelling expert in states the
 expert never drove into; a wrong label there teaches the fine-tune the wrong thing, and a
 success test of the relabeller cannot see it (a detour also succeeds). This prints, per
-dataset, the label statistics RESULTS.md quotes, beside the executed commands:
+dataset, the label statistics docs/experiments.md quotes, beside the executed commands:
 
 - pick-and-place: the gripper label while carrying, over the pad and near the cube on the
   table; and at the steps where the executed command closed near the cube, how often the cube
@@ -21,12 +21,13 @@ The skill is read from each dataset's meta.json.
 from __future__ import annotations
 
 import argparse
-import glob
-import json
 import os
+import sys
 
 import numpy as np
-from safetensors.numpy import load_file
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+from geeco_models.data import CorruptEpisode, load_meta, read_episode  # noqa: E402
 
 TABLE_Z = 0.2835  # table top (docs/scene.md)
 CUBE_HALF = 0.025
@@ -93,12 +94,15 @@ def main(argv=None) -> int:
     p.add_argument("--episodes", type=int, default=400, help="the first N episodes of each")
     a = p.parse_args(argv)
     for path in a.data:
-        with open(os.path.join(path, "meta.json")) as f:
-            meta = json.load(f)
-        files = sorted(glob.glob(os.path.join(path, "episodes", "*.safetensors")))[:a.episodes]
-        if not files:
-            raise SystemExit(f"label_audit: {path} has no episodes/*.safetensors")
-        eps = [load_file(f) for f in files]
+        try:  # the training loader's verifying reader: sizes, SHA-256, shapes, finite values
+            meta = load_meta(path)
+            entries = sorted(meta.get("episodes", []), key=lambda e: e["index"])[:a.episodes]
+            eps = [read_episode(path, e, int(meta["res"]), meta["steps"], meta["scenario"])
+                   for e in entries]
+        except (OSError, ValueError, KeyError, CorruptEpisode) as e:
+            raise SystemExit(f"label_audit: {path}: {e}")
+        if not eps:
+            raise SystemExit(f"label_audit: {path}/meta.json lists no episodes")
         kind = "on-policy" if meta.get("on_policy") else "expert"
         print(f"\n{path} ({meta['scenario']}, {kind}, {len(eps)} episodes)")
         rows = push(eps) if "push" in meta["scenario"] else pick(eps)

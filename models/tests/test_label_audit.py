@@ -1,11 +1,12 @@
 """models/scripts/label_audit.py: its statistics on episodes whose labels are known."""
 
+import hashlib
 import importlib.util
 import json
 import os
 
 import numpy as np
-from safetensors.numpy import save_file
+from safetensors.numpy import save
 
 SCRIPT = os.path.join(os.path.dirname(__file__), "..", "scripts", "label_audit.py")
 spec = importlib.util.spec_from_file_location("label_audit", SCRIPT)
@@ -44,12 +45,41 @@ def test_push_rises_and_opposite_moves_are_counted(tmp_path, capsys):
     cmd = [[0.5, 0, 0.5, -1], [-0.5, 0, 0.5, -1], [0.5, 0, 0, -1], [0.5, 0, 0, -1]]
     executed = [[0.5, 0, 0, -1]] * n
     d = tmp_path / "push"
-    (d / "episodes").mkdir(parents=True)
     ep = episode(obj, ee, cmd, executed)
     ep["goal"][:] = [1.2, 0.5, audit.TABLE_Z]
-    save_file(ep, str(d / "episodes" / "ep_000000.safetensors"))
-    (d / "meta.json").write_text(json.dumps({"scenario": "goal2cube2-push", "on_policy": {}}))
+    write_dataset(d, "goal2cube2-push", ep)
     assert audit.main([str(d)]) == 0
     out = capsys.readouterr().out
     assert "label rises / executed rises: 50.0 % / 0.0 %" in out
     assert "median cosine / share < 0: 1.00 / 25.0 %" in out
+
+
+def write_dataset(d, scenario, ep, res=4):
+    """One on-policy episode in the recorder's format, so label_audit's verifying reader takes it."""
+    n = len(ep["obj"])
+    full = dict(ep, rgb=np.zeros((n, res, res, 3), np.uint8), joints=np.zeros((n, 7), np.float32),
+                grip_class=np.zeros(n, np.int64), finger=np.zeros((n, 2), np.float32),
+                target=np.zeros((res, res, 3), np.uint8))
+    raw = save(full)
+    (d / "episodes").mkdir(parents=True)
+    (d / "episodes" / "ep_000000.safetensors").write_bytes(raw)
+    entry = {"index": 0, "file": "episodes/ep_000000.safetensors", "bytes": len(raw),
+             "sha256": hashlib.sha256(raw).hexdigest()}
+    (d / "meta.json").write_text(json.dumps({"format": "geeco-demos", "version": 1,
+                                             "scenario": scenario, "res": res, "steps": n,
+                                             "on_policy": {}, "episodes": [entry]}))
+
+
+def test_a_corrupt_episode_is_refused_by_name(tmp_path):
+    n = 2
+    d = tmp_path / "bad"
+    write_dataset(d, "goal2cube2-push", episode([[1.2, 0.5, Z]] * n, [[1.1, 0.5, Z]] * n,
+                                                [[0.5, 0, 0, -1]] * n, [[0.5, 0, 0, -1]] * n))
+    f = d / "episodes" / "ep_000000.safetensors"
+    f.write_bytes(f.read_bytes()[:-1] + b"x")
+    try:
+        audit.main([str(d)])
+    except SystemExit as e:
+        assert "ep_000000.safetensors" in str(e) and "sha256" in str(e)
+    else:
+        raise AssertionError("a corrupt episode was read")
