@@ -9,7 +9,7 @@
 //! * **The controller** (feature `runtime`, on by default): `controller` (the tick without I/O:
 //!   `buffer`, `dynimg`, `policy`), `engine` (how tract prepares a model), `daemon` (setup, the
 //!   frame-driven loop, report), `release` (when the loop checks for a frame), `config`,
-//!   `rt`, `telemetry`.
+//!   `rt`, `telemetry`, `tick_memory` (the tick's allocator pool and page-fault counts).
 //!
 //! Data flow of one tick: `ipc` (frame in) -> `controller` -> `ipc` (command out), timed by
 //! `deadline`, reported through `telemetry`. See `ARCHITECTURE.md`.

@@ -87,16 +87,27 @@ fn the_tick_never_calls_the_system_allocator() {
         .into_iter()
         .filter(|e| *e == Engine::F32 || (*e == Engine::AmxBf16x3 && e.check_available().is_ok()))
         .collect();
-    let models = [
-        "tiny_geeco-f.onnx",
-        "tiny_geeco-d.onnx",
-        "tiny_geeco-r.onnx",
-        "tiny_e2evmc.onnx",
-        "tiny64_geeco-f.onnx",
-    ];
+    // Every test model (each variant, 16 and 64 px, the unshuffle stem), so a new fixture is
+    // covered without editing this list.
+    let mut models: Vec<String> =
+        std::fs::read_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data"))
+            .expect("tests/data")
+            .map(|e| {
+                e.expect("tests/data entry")
+                    .file_name()
+                    .into_string()
+                    .expect("UTF-8 name")
+            })
+            .filter(|n| n.ends_with(".onnx"))
+            .collect();
+    models.sort();
+    assert!(
+        models.len() >= 6,
+        "expected the six test models in tests/data, found {models:?}"
+    );
     let mut failures = Vec::new();
     for engine in &engines {
-        for model in models {
+        for model in &models {
             let n = system_allocations_of(model, *engine, 1000);
             println!("{model} on {engine}: {n} system allocations in 1000 ticks");
             if n != 0 {
