@@ -2,8 +2,9 @@
 # Reproduces models/geeco-f_goal2cube2-pick_64.onnx from nothing: three recordings (the last
 # one later extended to twice its episodes), a training chain of three warm-started runs and a
 # low-lr polish, then stage 3's schedule and the polish once more, and that schedule once more
-# on the doubled recording; closed-loop selection on the validation split after each shipped
-# stage, and the held-out table. The shipped chain trained for 441 min in all on this
+# on the doubled recording, then a short low-lr fine-tune on the first 3000 episodes;
+# closed-loop selection on the validation split after each shipped stage, and the held-out
+# table. The shipped chain trained for 465 min in all on this
 # project's 2-core machine (its card); recording 8000 episodes (3000 took 20 min) and the
 # selections add about two hours. Re-run it to continue after a stop.
 #
@@ -67,10 +68,20 @@ record goal2cube2-pick-64-dart6k --scenario goal2cube2-pick --episodes 6000 --re
 train f-pick-64-6k-stage --data data/goal2cube2-pick-64-dart6k "${F64[@]}" --threads 1 \
     --amp bf16 --steps 16000 --lr 1e-4 --lr-decay-from 8000 --lr-final 1e-5 \
     --init-from "$RUNS/base4-$MODEL.onnx" --keep-every 4000 --val-every 2000
-TRIALS=200 select_model f-pick-64-6k-stage goal2cube2-pick "$RUNS/$MODEL.onnx" \
+TRIALS=200 select_model f-pick-64-6k-stage goal2cube2-pick "$RUNS/base5-$MODEL.onnx" \
     last.pt "$RUNS/base4-$MODEL.onnx"
 
+# 8. A short low-lr fine-tune on the first 3000 episodes (the dart3k recording, 1504 training
+#    episodes): 3000 steps, lr 3e-5 held to 1500, then linear to 1e-5, float32 (made as the
+#    lambda-1 control of the lambda-0 measurement; docs/experiments.md, "Lambda 0 against
+#    lambda 1 in a fine-tune"), selected against step 7's model.
+train f-pick-64-lowlr --data data/goal2cube2-pick-64-dart3k "${F64[@]}" --threads 1 \
+    --amp off --precompute no --steps 3000 --lr 3e-5 --lr-decay-from 1500 --lr-final 1e-5 \
+    --init-from "$RUNS/base5-$MODEL.onnx" --keep-every 0 --val-every 3000
+TRIALS=200 select_model f-pick-64-lowlr goal2cube2-pick "$RUNS/$MODEL.onnx" \
+    last.pt "$RUNS/base5-$MODEL.onnx"
+
 evaluate "$RUNS/$MODEL.onnx" goal2cube2-pick "$RUNS/eval_$MODEL.json"
-card "$RUNS/$MODEL.onnx" "$RUNS/f-pick-64-6k-stage" "$RUNS/eval_$MODEL.json"
+card "$RUNS/$MODEL.onnx" "$RUNS/f-pick-64-lowlr" "$RUNS/eval_$MODEL.json"
 stage "done: $RUNS/$MODEL.onnx, table in $RUNS/eval_$MODEL.json" \
     "(shipped: the first 200 of models/reports/eval_${MODEL}_test1000.json)"
