@@ -6,6 +6,7 @@ import json
 import os
 
 import numpy as np
+import pytest
 from safetensors.numpy import save
 
 SCRIPT = os.path.join(os.path.dirname(__file__), "..", "scripts", "label_audit.py")
@@ -77,9 +78,5 @@ def test_a_corrupt_episode_is_refused_by_name(tmp_path):
                                                 [[0.5, 0, 0, -1]] * n, [[0.5, 0, 0, -1]] * n))
     f = d / "episodes" / "ep_000000.safetensors"
     f.write_bytes(f.read_bytes()[:-1] + b"x")
-    try:
+    with pytest.raises(SystemExit, match=r"ep_000000\.safetensors: sha256"):
         audit.main([str(d)])
-    except SystemExit as e:
-        assert "ep_000000.safetensors" in str(e) and "sha256" in str(e)
-    else:
-        raise AssertionError("a corrupt episode was read")
