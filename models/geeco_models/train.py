@@ -43,6 +43,7 @@ import numpy as np
 import torch
 
 from . import data as D
+from .augment import EpisodeShift, shift_images
 from .nets import (VARIANTS, NetConfig, build, count_params, grid_res, lift_unshuffle, loss_fn,
                    transfer_weights)
 
@@ -50,7 +51,8 @@ log = logging.getLogger("geeco_models.train")
 
 # the saved data streams index this dataset's episodes
 COMPAT_KEYS = ("variant", "res", "unshuffle", "width", "hidden", "k", "lam", "batch", "seq_len",
-               "lr", "seed", "clip_dee", "dataset")
+               "lr", "seed", "clip_dee", "dataset", "shift")
+COMPAT_DEFAULTS = {"shift": 0}  # what a config from before the key was added ran with
 SCHEDULE_KEYS = ("steps", "lr_decay_from", "lr_final")  # what a resume may change
 
 
@@ -164,6 +166,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--keep-every", type=int, default=0,
                    help="also keep the weights every N steps as step_N.pt (for closed-loop "
                         "selection with hil_sim eval --split val); 0 = off")
+    p.add_argument("--shift", type=int, default=0, metavar="PX",
+                   help="random-shift augmentation: translate every image of a training "
+                        "episode by up to PX pixels each way, one offset per episode "
+                        "(see augment.py); 0 = off")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     return p
 
@@ -338,11 +344,14 @@ def evaluate(model, ds: D.DemoDataset, episodes, lam, device, group=8, chunk=25)
 
 
 @torch.no_grad()
-def warmup_streams(model, ds, batcher, h, c, device):
-    """Run each stream from a zero state over the windows before its random start offset."""
+def warmup_streams(model, ds, batcher, h, c, device, shifter: EpisodeShift):
+    """Run each stream from a zero state over the windows before its random start offset
+    (through its episode's image shift, as the steps that follow will be)."""
     model.eval()
     for b, g in batcher.warmup_prefixes():
         inp, _ = ds.gather(g[None, :], device)
+        offs = np.broadcast_to(shifter.off[b], (1, len(g), 2))
+        inp = shift_images(inp, offs, shifter.max_px)
         h0, c0 = model.zero_state(1, device)
         _, hb, cb = model(inp, h0, c0)
         h[b] = hb[0]
@@ -358,6 +367,8 @@ def main(argv=None):
         raise SystemExit(f"--lr-decay-from {args.lr_decay_from} must lie in [0, --steps {args.steps})")
     if not args.lr_final > 0:
         raise SystemExit(f"--lr-final {args.lr_final} must be > 0")
+    if not 0 <= args.shift < args.res // 2:
+        raise SystemExit(f"--shift {args.shift} must lie in [0, --res / 2 = {args.res // 2})")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     dist_ = Dist(args.device)
     dev = dist_.device
@@ -402,12 +413,12 @@ def main(argv=None):
               "width": args.width, "hidden": args.hidden,
               "k": net_cfg.k, "lam": args.lam, "batch": args.batch, "seq_len": args.seq_len,
               "lr": args.lr, "seed": args.seed, "clip_dee": args.clip_dee,
-              "dataset": D.dataset_id(args.data)}
+              "dataset": D.dataset_id(args.data), "shift": args.shift}
     old = None
     if resume:
         with open(cfg_path) as f:
             old = json.load(f)
-        bad = [k for k in COMPAT_KEYS if old.get(k) != compat[k]]
+        bad = [k for k in COMPAT_KEYS if old.get(k, COMPAT_DEFAULTS.get(k)) != compat[k]]
         if bad:
             raise SystemExit(f"--resume: {', '.join(bad)} differ from {cfg_path}; use a new --out")
         if ck["step"] >= args.steps and _finished(os.path.join(args.out, "summary.json")):
@@ -470,6 +481,7 @@ def main(argv=None):
     opt = torch.optim.Adam(model.parameters(), lr=args.lr)
     batcher = D.StreamBatcher(ds, args.batch, args.seq_len, seed=args.seed, rank=dist_.rank,
                               world=dist_.world)
+    shifter = EpisodeShift(args.batch, args.shift, seed=seed)
     h, c = model.zero_state(args.batch, dev)
     step = 0
     best = math.inf
@@ -484,6 +496,8 @@ def main(argv=None):
             st = torch.load(streams_path, map_location=dev, weights_only=False)
             if st.get("step") == step:
                 batcher.load_state_dict(st["batcher"])
+                if "shift" in st:
+                    shifter.load_state_dict(st["shift"])
                 h, c = st["h"].to(dev), st["c"].to(dev)
                 batcher.needs_warmup = False
                 torch.set_rng_state(st["torch_rng"])
@@ -502,7 +516,7 @@ def main(argv=None):
             _write_json(cfg_path, run_cfg)
         log.info("initialised from %s (step %s)", args.init_from, init["step"])
     if batcher.needs_warmup:
-        h, c = warmup_streams(model, ds, batcher, h, c, dev)
+        h, c = warmup_streams(model, ds, batcher, h, c, dev, shifter)
 
     train_model = model
     if dist_.world > 1:
@@ -523,7 +537,8 @@ def main(argv=None):
                           "best_val": best, "net": net_cfg.to_dict(), "config": run_cfg,
                           "wall_s": wall_before + time.time() - t_start}, last_path)
         _atomic_save({"step": step, "batcher": batcher.state_dict(), "h": h.cpu(), "c": c.cpu(),
-                      "torch_rng": torch.get_rng_state()}, streams_path)
+                      "torch_rng": torch.get_rng_state(), "shift": shifter.state_dict()},
+                     streams_path)
         dist_.barrier()
 
     def validate():
@@ -564,6 +579,7 @@ def main(argv=None):
             ts = time.perf_counter()
             chunk = batcher.next()
             inp, tgt = ds.gather(chunk.g, dev)
+            inp = shift_images(inp, shifter.offsets(chunk.reset), args.shift)
             reset = torch.from_numpy(chunk.reset).to(dev)
             with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=args.amp == "bf16"):
                 out, h, c = train_model(inp, h, c, reset)
