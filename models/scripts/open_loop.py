@@ -1,12 +1,13 @@
 """Open-loop fit of an exported policy on recorded demonstrations (a diagnostic, not the metric).
 
-    .venv/bin/python models/scripts/open_loop.py --onnx models/X.onnx --data data/D --split test \
-        [--episodes 20]
+    .venv/bin/python models/scripts/open_loop.py --onnx models/X.onnx --data data/D [data/E ...] \
+        --split test [--episodes 20]
 
 Runs the ONNX in onnxruntime over whole episodes of a split, the LSTM state carried from zero as
 at run time, on the *recorded* frames (so the policy never sees the consequences of its own
-commands), and prints per axis the mean squared error of dee against the expert's (clipped)
-command and the fraction of its variance explained (R^2), the cosine between predicted and
+commands), and prints the mean squared error of dee against the expert's (clipped) command, over
+all axes (as the training loss's dee term and ``train``'s validation action loss, which the
+gripper's near-zero cross-entropy hardly changes) and per axis, the fraction of its variance explained (R^2), the cosine between predicted and
 expert moves where the expert moves (|dee| > 0.2), the gripper class accuracy, and the aux
 position errors in cm. A model that fits here and fails in closed loop drifts; one that does not
 fit here is undertrained.
@@ -28,7 +29,7 @@ from geeco_models import data as D  # noqa: E402
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--onnx", required=True)
-    p.add_argument("--data", required=True)
+    p.add_argument("--data", required=True, nargs="+", help="one or more recordings, as train --data")
     p.add_argument("--split", default="test", choices=("train", "val", "test"))
     p.add_argument("--episodes", type=int, default=20)
     a = p.parse_args()
@@ -60,8 +61,8 @@ def main() -> None:
     label = ds.dee[: len(pred)]
     mse = ((pred - label) ** 2).mean(0)
     r2 = 1.0 - mse / label.var(0)
-    print(f"{a.onnx} on {a.data} ({a.split}, {ds.n_episodes} episodes, {len(pred)} windows)")
-    print("dee MSE  x %.4f  y %.4f  z %.4f" % tuple(mse))
+    print(f"{a.onnx} on {' + '.join(a.data)} ({a.split}, {ds.n_episodes} episodes, {len(pred)} windows)")
+    print("dee MSE  %.5f  (x %.4f  y %.4f  z %.4f)" % (mse.mean(), *mse))
     print("dee R^2  x %.3f  y %.3f  z %.3f" % tuple(r2))
     print(f"cos(pred, expert) where the expert moves: mean {np.mean(cos):.3f}, "
           f"> 0.7 on {100 * np.mean(np.array(cos) > 0.7):.1f} %")
