@@ -579,7 +579,7 @@ def main(argv=None):
             ts = time.perf_counter()
             chunk = batcher.next()
             inp, tgt = ds.gather(chunk.g, dev)
-            inp = shift_images(inp, shifter.offsets(chunk.reset), args.shift)
+            inp = shift_images(inp, shifter.offsets(chunk.reset), shifter.max_px)
             reset = torch.from_numpy(chunk.reset).to(dev)
             with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=args.amp == "bf16"):
                 out, h, c = train_model(inp, h, c, reset)
