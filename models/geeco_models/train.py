@@ -23,7 +23,9 @@ at step S to ``--lr-final`` at ``--steps``. A resumed run may change --steps and
 with no more --steps is left as it is, its data not loaded.
 
 RUN_DIR holds: config.json (the run's configuration), last.pt (+ streams_r<rank>.pt, for
---resume), best.pt, metrics.jsonl, summary.json. Ctrl-C / SIGTERM write last.pt before exiting.
+--resume), best.pt, metrics.jsonl, summary.json; with ``--ema`` also ema_last.pt and
+ema_step_N.pt, the moving average of the weights (ema.py). Ctrl-C / SIGTERM write last.pt
+before exiting.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ import torch
 
 from . import data as D
 from .augment import EpisodeShift, shift_images
+from .ema import WeightEMA
 from .nets import (VARIANTS, NetConfig, build, count_params, grid_res, lift_unshuffle, loss_fn,
                    transfer_weights)
 
@@ -51,8 +54,8 @@ log = logging.getLogger("geeco_models.train")
 
 # the saved data streams index this dataset's episodes
 COMPAT_KEYS = ("variant", "res", "unshuffle", "width", "hidden", "k", "lam", "batch", "seq_len",
-               "lr", "seed", "clip_dee", "dataset", "shift")
-COMPAT_DEFAULTS = {"shift": 0}  # what a config from before the key was added ran with
+               "lr", "seed", "clip_dee", "dataset", "shift", "ema")
+COMPAT_DEFAULTS = {"shift": 0, "ema": 0.0}  # what a config from before the key was added ran with
 SCHEDULE_KEYS = ("steps", "lr_decay_from", "lr_final")  # what a resume may change
 
 
@@ -170,6 +173,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="random-shift augmentation: translate every image of a training "
                         "episode by up to PX pixels each way, one offset per episode "
                         "(see augment.py); 0 = off")
+    p.add_argument("--ema", type=float, default=0.0, metavar="DECAY",
+                   help="also keep an exponential moving average of the weights with this "
+                        "decay (e.g. 0.999: about the last 1000 steps), saved as ema_last.pt "
+                        "and ema_step_N.pt and validated beside the raw weights (see ema.py); "
+                        "0 = off")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     return p
 
@@ -369,6 +377,8 @@ def main(argv=None):
         raise SystemExit(f"--lr-final {args.lr_final} must be > 0")
     if not 0 <= args.shift < args.res // 2:
         raise SystemExit(f"--shift {args.shift} must lie in [0, --res / 2 = {args.res // 2})")
+    if not 0 <= args.ema < 1:
+        raise SystemExit(f"--ema {args.ema} must lie in [0, 1) (0 = off)")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     dist_ = Dist(args.device)
     dev = dist_.device
@@ -413,7 +423,7 @@ def main(argv=None):
               "width": args.width, "hidden": args.hidden,
               "k": net_cfg.k, "lam": args.lam, "batch": args.batch, "seq_len": args.seq_len,
               "lr": args.lr, "seed": args.seed, "clip_dee": args.clip_dee,
-              "dataset": D.dataset_id(args.data), "shift": args.shift}
+              "dataset": D.dataset_id(args.data), "shift": args.shift, "ema": args.ema}
     old = None
     if resume:
         with open(cfg_path) as f:
@@ -517,6 +527,11 @@ def main(argv=None):
         log.info("initialised from %s (step %s)", args.init_from, init["step"])
     if batcher.needs_warmup:
         h, c = warmup_streams(model, ds, batcher, h, c, dev, shifter)
+    # the average starts from the weights the run starts from; a resume restores it
+    ema = WeightEMA(model, args.ema) if args.ema else None
+    if ema is not None and resume:
+        ema.load_state_dict(ck["ema"])
+    ema_model = build(net_cfg).to(dev) if ema is not None else None  # validates the average
 
     train_model = model
     if dist_.world > 1:
@@ -531,11 +546,18 @@ def main(argv=None):
 
     metrics = open(os.path.join(args.out, "metrics.jsonl"), "a") if dist_.main else None
 
+    def save_weights(path, weights, **extra):
+        _atomic_save({"model": weights, "step": step, "net": net_cfg.to_dict(),
+                      "config": run_cfg, **extra}, path)
+
     def save_last():
         if dist_.main:
             _atomic_save({"model": model.state_dict(), "opt": opt.state_dict(), "step": step,
                           "best_val": best, "net": net_cfg.to_dict(), "config": run_cfg,
-                          "wall_s": wall_before + time.time() - t_start}, last_path)
+                          "wall_s": wall_before + time.time() - t_start,
+                          **({"ema": ema.state_dict()} if ema is not None else {})}, last_path)
+            if ema is not None:
+                save_weights(os.path.join(args.out, "ema_last.pt"), ema.state_dict())
         _atomic_save({"step": step, "batcher": batcher.state_dict(), "h": h.cpu(), "c": c.cpu(),
                       "torch_rng": torch.get_rng_state(), "shift": shifter.state_dict()},
                      streams_path)
@@ -547,11 +569,13 @@ def main(argv=None):
             return None
         r = evaluate(model, vds, range(vds.n_episodes), args.lam, dev)
         r["step"] = step
+        if ema is not None:
+            ema_model.load_state_dict(ema.state_dict())
+            r["ema_action"] = evaluate(ema_model, vds, range(vds.n_episodes), args.lam, dev)["action"]
         improved = r["action"] < best
         if improved:
             best = r["action"]
-            _atomic_save({"model": model.state_dict(), "step": step, "val": r,
-                          "net": net_cfg.to_dict(), "config": run_cfg}, best_path)
+            save_weights(best_path, model.state_dict(), val=r)
         metrics.write(json.dumps({"val": r, "best": improved}) + "\n")
         metrics.flush()
         return r
@@ -591,6 +615,8 @@ def main(argv=None):
             loss.backward()
             grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), math.inf)
             opt.step()
+            if ema is not None:
+                ema.update(model)
             h, c = h.detach().float(), c.detach().float()
             step += 1
             step_times.append(time.perf_counter() - ts)
@@ -618,8 +644,9 @@ def main(argv=None):
             if step % args.ckpt_every == 0:
                 save_last()
             if args.keep_every and step % args.keep_every == 0 and dist_.main:
-                _atomic_save({"model": model.state_dict(), "step": step, "net": net_cfg.to_dict(),
-                              "config": run_cfg}, os.path.join(args.out, f"step_{step}.pt"))
+                save_weights(os.path.join(args.out, f"step_{step}.pt"), model.state_dict())
+                if ema is not None:
+                    save_weights(os.path.join(args.out, f"ema_step_{step}.pt"), ema.state_dict())
             if args.max_minutes and time.time() - t_start > 60 * args.max_minutes:
                 log.info("--max-minutes reached at step %d", step)
                 break
@@ -630,8 +657,7 @@ def main(argv=None):
             bar.close()
         save_last()
         if dist_.main and vds is None:  # no validation split: the last weights are the selection
-            _atomic_save({"model": model.state_dict(), "step": step, "val": None,
-                          "net": net_cfg.to_dict(), "config": run_cfg}, best_path)
+            save_weights(best_path, model.state_dict(), val=None)
         if dist_.main:
             st = np.array(step_times[5:] or step_times or [float("nan")])
             summary = {"step": step, "steps_target": args.steps, "interrupted": step < args.steps,
