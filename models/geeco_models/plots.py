@@ -5,7 +5,8 @@
 The training curve reads the run's ``metrics.jsonl`` (one JSON record per logged step, plus a
 ``val`` record at each validation): training loss per logged step, its running median to read
 the trend through the noise of small batches, and the validation action loss at each
-validation, against the gradient step; the learning rate on a second axis. The DAgger curve
+validation (with ``train --ema``, that of the weights' moving average too), against the
+gradient step; the learning rate on a second axis. The DAgger curve
 (``dagger_curve``, drawn by ``models/scripts/dagger.py``) is validation success against iteration.
 The stage curve (``--stages JSON``) is closed-loop success against the stage of a warm-start
 chain, one line per evaluation (validation, test), each point with its 95 % Wilson interval.
@@ -72,6 +73,10 @@ def training_curve(run: str, out: str, title: str | None = None) -> str:
     if val:
         ax.plot([v["step"] for v in val], [v["action"] for v in val], "o-", color="#d94801",
                 lw=1.6, ms=5, label="validation action loss (MSE dee + CE grip)")
+        ema = [v for v in val if "ema_action" in v]  # train --ema: the moving average's too
+        if ema:
+            ax.plot([v["step"] for v in ema], [v["ema_action"] for v in ema], "s--",
+                    color="#6a51a3", lw=1.4, ms=4, label="the same, moving average of the weights")
     ax.set_yscale("log")
     ax.set_xlabel("gradient step")
     ax.set_ylabel("loss (log scale)")

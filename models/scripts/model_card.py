@@ -94,16 +94,19 @@ def card_wall_s(card: str) -> float | None:
 
 def shipped_checkpoint_text(run: str, sel: dict, summary: dict) -> str | None:
     """The line naming the shipped checkpoint where the selection took one of this run's
-    earlier steps, not its last: the run's own figures above are of its whole length."""
+    earlier steps, not its last (the run's own figures above are of its whole length), or its
+    moving average of the weights (``ema_*.pt``) rather than the raw weights."""
     chosen = sel.get("selected", {})
     step = chosen.get("step")
     ours = os.path.dirname(os.path.abspath(chosen.get("checkpoint", ""))) == os.path.abspath(run)
-    if not ours or step is None or step == summary.get("step"):
+    ema = os.path.basename(chosen.get("checkpoint", "")).startswith("ema_")
+    if not ours or step is None or (step == summary.get("step") and not ema):
         return None
     rows = read_metrics(run)[0] if os.path.exists(os.path.join(run, "metrics.jsonl")) else []
     walls = cumulative_wall_s(rows) if rows and all("wall_s" in r for r in rows) else []
     at = next((w for r, w in zip(rows, walls) if r.get("step") == step), None)
-    return (f"- Shipped checkpoint: step {step} of this run (the selection below)"
+    what = f"the moving average of the weights at step {step}" if ema else f"step {step}"
+    return (f"- Shipped checkpoint: {what} of this run (the selection below)"
             + (f", reached after {at:.0f} s of it." if at is not None else "."))
 
 
@@ -219,6 +222,9 @@ def main() -> None:
         f"- Machine: {platform.processor() or platform.machine()}, device {cfg.get('device')}, "
         f"{cfg.get('threads')} thread(s), torch {cfg.get('torch')}.",
     ]
+    if cfg.get("ema"):
+        lines.append(f"- Moving average of the weights (`train --ema`): decay {cfg['ema']}, kept "
+                     "beside the raw weights as `ema_last.pt` and `ema_step_N.pt`.")
     for key, label in [("step", "Steps done"), ("wall_s_total", "Wall time, s"),
                        ("best_val_action", "Best validation action loss"),
                        ("s_per_step_median", "Median s per step"),

@@ -53,6 +53,26 @@ def test_training_curve_is_drawn_from_metrics_jsonl(tmp_path):
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
 
 
+def test_the_training_curve_draws_the_moving_average_s_validation_when_there_is_one(tmp_path,
+                                                                                   monkeypatch):
+    import matplotlib.figure
+
+    run = tmp_path / "run"
+    run.mkdir()
+    with open(run / "metrics.jsonl", "w") as f:
+        for step in range(20, 401, 20):
+            f.write(json.dumps({"step": step, "loss": 1.0 / step, "lr": 1e-4}) + "\n")
+            if step % 200 == 0:
+                f.write(json.dumps({"val": {"step": step, "action": 2.0 / step,
+                                            "ema_action": 1.5 / step}}) + "\n")
+    labels = []
+    legend = matplotlib.figure.Figure.legend
+    monkeypatch.setattr(matplotlib.figure.Figure, "legend",
+                        lambda fig, h, l, **k: labels.extend(l) or legend(fig, h, l, **k))
+    plots.training_curve(str(run), str(tmp_path / "curve.png"))
+    assert "the same, moving average of the weights" in labels
+
+
 def test_wall_time_comparison_counts_the_time_before_a_resume(tmp_path):
     train = [{"wall_s": w} for w in (10.0, 20.0, 5.0, 15.0)]  # resumed after the second
     assert list(plots.cumulative_wall_s(train)) == [10.0, 20.0, 25.0, 35.0]
@@ -109,6 +129,11 @@ def test_a_shipped_checkpoint_before_the_runs_last_is_named(tmp_path):
     assert model_card.shipped_checkpoint_text(str(run), sel, {"step": 4000}) is None
     other = {"selected": {"checkpoint": str(tmp_path / "base.onnx"), "step": 20000}}
     assert model_card.shipped_checkpoint_text(str(run), other, {"step": 8000}) is None
+    # the moving average at the run's last step is not its raw weights: named too
+    avg = {"selected": {"checkpoint": str(run / "ema_last.pt"), "step": 8000}}
+    assert model_card.shipped_checkpoint_text(str(run), avg, {"step": 8000}) == (
+        "- Shipped checkpoint: the moving average of the weights at step 8000 of this run "
+        "(the selection below), reached after 3120 s of it.")
 
 
 def test_stage_curve_draws_each_series_with_its_interval(tmp_path):
