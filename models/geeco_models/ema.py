@@ -9,11 +9,14 @@ copy of the weights, updated after every optimiser step as
 
     ema <- decay * ema + (1 - decay) * w
 
-and started from the weights the run starts from (a warm start's, or the fresh ones). Buffers
-(the auxiliary frame's centre and scale) are copied, not averaged. The raw weights still train
-and are what ``last.pt``, ``best.pt`` and ``step_N.pt`` hold; the average goes to
-``ema_last.pt`` and ``ema_step_N.pt``, checkpoints of the same form, so export and closed-loop
-selection take them like any other.
+and started from the weights the run starts from, with no warm-up: after N steps those keep a
+share of DECAY^N (0.9998: 37 % at step 5000, 5 % at 15000, 2 % at 20000). That suits the
+warm-started runs this project trains, whose start is a trained model; in a run from scratch
+the early averages still hold much of the random initialisation. Buffers (the auxiliary
+frame's centre and scale) are copied, not averaged. The raw weights still train and are what
+``last.pt``, ``best.pt`` and ``step_N.pt`` hold; the average goes to ``ema_last.pt`` and
+``ema_step_N.pt``, checkpoints of the same form with ``"ema": DECAY`` set, so export (which
+writes ``geeco.ema`` into the ONNX metadata) and closed-loop selection take them like any other.
 """
 
 from __future__ import annotations

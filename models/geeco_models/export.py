@@ -89,8 +89,10 @@ def random_inputs(net: GeecoNet, seed: int = 0, zero_state: bool = False):
     return xs
 
 
-def metadata(variant, res, k, lam, dataset, train_steps, commit):
-    return {
+def metadata(variant, res, k, lam, dataset, train_steps, commit, ema=0.0):
+    """The ONNX metadata_props of an export; ``geeco.ema`` (the decay) only for a moving average
+    of the weights (``train --ema``), so that an averaged model is told from the raw one."""
+    meta = {
         "geeco.variant": variant,
         "geeco.res": str(int(res)),
         "geeco.k": str(int(k)),
@@ -100,6 +102,9 @@ def metadata(variant, res, k, lam, dataset, train_steps, commit):
         "geeco.commit": str(commit),
         "geeco.aux_frame": "world",
     }
+    if ema:
+        meta["geeco.ema"] = f"{float(ema):g}"
+    return meta
 
 
 def export_onnx(net: GeecoNet, path: str, meta: dict, verify: bool = True, tol: float = 1e-5):
@@ -256,7 +261,7 @@ def main(argv=None):
     if commit == "unknown":
         commit = git_commit()
     meta = metadata(net.cfg.variant, net.cfg.res, net.cfg.k, cfg.get("lam", 0.0),
-                    cfg.get("dataset", "unknown"), ck.get("step", 0), commit)
+                    cfg.get("dataset", "unknown"), ck.get("step", 0), commit, ck.get("ema", 0.0))
     diff = export_onnx(net, a.out, meta, verify=not a.no_verify)
     size = os.path.getsize(a.out)
     print(f"wrote {a.out} ({size / 1e6:.2f} MB) from {path} (step {ck.get('step')}); "

@@ -31,6 +31,7 @@ before exiting.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import logging
 import math
@@ -530,8 +531,9 @@ def main(argv=None):
     # the average starts from the weights the run starts from; a resume restores it
     ema = WeightEMA(model, args.ema) if args.ema else None
     if ema is not None and resume:
-        ema.load_state_dict(ck["ema"])
-    ema_model = build(net_cfg).to(dev) if ema is not None else None  # validates the average
+        ema.load_state_dict(ck["ema_state"])
+    # validates the average: a copy, so layout (channels-last) and kernels match the raw model's
+    ema_model = copy.deepcopy(model) if ema is not None and dist_.main else None
 
     train_model = model
     if dist_.world > 1:
@@ -555,9 +557,9 @@ def main(argv=None):
             _atomic_save({"model": model.state_dict(), "opt": opt.state_dict(), "step": step,
                           "best_val": best, "net": net_cfg.to_dict(), "config": run_cfg,
                           "wall_s": wall_before + time.time() - t_start,
-                          **({"ema": ema.state_dict()} if ema is not None else {})}, last_path)
+                          **({"ema_state": ema.state_dict()} if ema is not None else {})}, last_path)
             if ema is not None:
-                save_weights(os.path.join(args.out, "ema_last.pt"), ema.state_dict())
+                save_weights(os.path.join(args.out, "ema_last.pt"), ema.state_dict(), ema=args.ema)
         _atomic_save({"step": step, "batcher": batcher.state_dict(), "h": h.cpu(), "c": c.cpu(),
                       "torch_rng": torch.get_rng_state(), "shift": shifter.state_dict()},
                      streams_path)
@@ -646,7 +648,8 @@ def main(argv=None):
             if args.keep_every and step % args.keep_every == 0 and dist_.main:
                 save_weights(os.path.join(args.out, f"step_{step}.pt"), model.state_dict())
                 if ema is not None:
-                    save_weights(os.path.join(args.out, f"ema_step_{step}.pt"), ema.state_dict())
+                    save_weights(os.path.join(args.out, f"ema_step_{step}.pt"), ema.state_dict(),
+                                 ema=args.ema)
             if args.max_minutes and time.time() - t_start > 60 * args.max_minutes:
                 log.info("--max-minutes reached at step %d", step)
                 break

@@ -224,7 +224,8 @@ def main() -> None:
     ]
     if cfg.get("ema"):
         lines.append(f"- Moving average of the weights (`train --ema`): decay {cfg['ema']}, kept "
-                     "beside the raw weights as `ema_last.pt` and `ema_step_N.pt`.")
+                     "beside the raw weights (`ema_last.pt`, and `ema_step_N.pt` with "
+                     "`--keep-every`).")
     for key, label in [("step", "Steps done"), ("wall_s_total", "Wall time, s"),
                        ("best_val_action", "Best validation action loss"),
                        ("s_per_step_median", "Median s per step"),

@@ -9,7 +9,8 @@ the model the run was warm-started from, so that it only gets replaced when the 
 says the new one is better) is taken as it is. Each is run by ``hil_sim eval`` in lockstep on the
 *validation* split (never the test split, which is kept for the reported table), and scored by
 its task success: place, then pick, then reach for pick-and-place; push, then reach for pushing.
-The winner's ONNX is copied to --out and the scores are written to RUN/selection.json, each
+The default candidates leave out the moving averages of ``train --ema`` (``ema_*.pt``): name
+them. The winner's ONNX is copied to --out and the scores are written to RUN/selection.json, each
 with the SHA-256 of the ONNX it scored. Lockstep evaluation is deterministic on one host, so
 ``--reuse`` takes the score of a candidate whose ONNX bytes an earlier selection.json scored on
 the same split, seed, scenario and trial count, instead of running it again (say the warm-start
@@ -55,6 +56,13 @@ def candidates(run: str, names: list[str] | None) -> list[tuple[str, str]]:
             name = f"{os.path.basename(folder)}.{name}"
         out.append((path, name))
     return out
+
+
+def same_weights_key(path: str, ck: dict) -> tuple:
+    """Candidates with equal keys hold the same weights and are scored once: best.pt and
+    last.pt are often a kept step_N.pt of their run again. A moving average of the weights
+    (``train --ema``: ema_*.pt, with "ema" set) is not the raw weights of its step."""
+    return os.path.dirname(path), ck.get("step"), ck.get("ema", 0.0)
 
 
 def skill_of(scenario: str) -> str:
@@ -122,9 +130,8 @@ def main() -> None:
         if ck.endswith(".onnx"):
             onnx = ck
         else:
-            ck_step = torch.load(ck, map_location="cpu", weights_only=False).get("step")
-            key = (os.path.dirname(ck), ck_step)
-            if key in seen:  # best.pt / last.pt are often a kept step_N.pt of their run again
+            key = same_weights_key(ck, torch.load(ck, map_location="cpu", weights_only=False))
+            if key in seen:
                 continue
             seen.add(key)
             onnx = os.path.join(onnx_dir, f"{name}.onnx")

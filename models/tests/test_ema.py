@@ -3,7 +3,9 @@ import json
 import pytest
 import torch
 
-from geeco_models import train
+import onnx
+
+from geeco_models import export, train
 from geeco_models.ema import WeightEMA
 from geeco_models.nets import NetConfig, build
 
@@ -101,3 +103,33 @@ def test_a_run_is_not_resumed_with_another_decay_and_old_runs_resume_without(dat
     (old / "config.json").write_text(json.dumps(cfg))
     assert train.main(argv(dataset_dir, old, 6, "--resume")) == 0
     assert not (old / "ema_last.pt").exists()
+
+
+def test_a_run_from_before_the_average_is_not_resumed_with_one(dataset_dir, tmp_path):
+    out = tmp_path / "r"
+    assert train.main(argv(dataset_dir, out, 4)) == 0
+    with pytest.raises(SystemExit, match="ema differ"):
+        train.main(argv(dataset_dir, out, 6, "--ema", "0.9", "--resume"))
+
+
+def test_a_stop_by_wall_time_saves_the_average_at_the_stop_step(dataset_dir, tmp_path):
+    out = tmp_path / "r"
+    assert train.main(argv(dataset_dir, out, 50, "--ema", "0.9", "--max-minutes", "1e-9")) == 0
+    last = torch.load(out / "last.pt", weights_only=False)
+    avg = torch.load(out / "ema_last.pt", weights_only=False)
+    assert last["step"] == avg["step"] < 50
+    for k, v in avg["model"].items():
+        assert torch.equal(v, last["ema_state"][k]), k
+
+
+def test_an_exported_average_says_so_in_its_metadata_and_the_raw_weights_do_not(dataset_dir,
+                                                                              tmp_path):
+    out = tmp_path / "r"
+    assert train.main(argv(dataset_dir, out, 2, "--ema", "0.999")) == 0
+    props = {}
+    for name in ("ema_last", "last"):
+        onnx_path = str(tmp_path / f"{name}.onnx")
+        assert export.main(["--ckpt", str(out / f"{name}.pt"), "--out", onnx_path]) == 0
+        props[name] = {p.key: p.value for p in onnx.load(onnx_path).metadata_props}
+    assert props["ema_last"]["geeco.ema"] == "0.999"
+    assert "geeco.ema" not in props["last"]

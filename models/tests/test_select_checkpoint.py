@@ -35,6 +35,16 @@ def test_default_candidates_are_the_kept_steps_in_order_then_best_and_last(tmp_p
     assert names == ["step_8000", "step_12000", "best", "last"]
 
 
+def test_a_moving_average_is_scored_beside_the_raw_weights_of_its_step(tmp_path):
+    key = select_checkpoint.same_weights_key
+    run = str(tmp_path / "run")
+    raw, last = key(f"{run}/step_20000.pt", {"step": 20000}), key(f"{run}/last.pt", {"step": 20000})
+    avg = key(f"{run}/ema_last.pt", {"step": 20000, "ema": 0.9998})
+    assert raw == last  # last.pt after the final kept step: the same weights, scored once
+    assert avg != raw and avg == key(f"{run}/ema_step_20000.pt", {"step": 20000, "ema": 0.9998})
+    assert key(str(tmp_path / "other" / "step_20000.pt"), {"step": 20000}) != raw
+
+
 def test_a_missing_candidate_is_named(tmp_path):
     with pytest.raises(SystemExit, match="no such checkpoint: .*nope.pt"):
         select_checkpoint.candidates(str(tmp_path), [str(tmp_path / "nope.pt")])
