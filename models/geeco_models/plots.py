@@ -152,7 +152,8 @@ def wilson95(k: int, n: int) -> tuple[float, float]:
 
 def stage_curve(chain: dict, out: str) -> str:
     """Success against stage of a warm-start chain (``chain``: ``title``, ``metric`` and
-    ``stages``, each with ``stage`` and per series ``[successes, trials]``); returns ``out``."""
+    ``stages``, each with ``stage`` and per series ``[successes, trials]``; ``xlabel`` if the
+    points are something else, say the steps of one run); returns ``out``."""
     stages = chain["stages"]
     names = list(dict.fromkeys(n for st in stages for n in st["series"]))
     fig, ax = plt.subplots(figsize=(7, 4.2), dpi=100, layout="constrained")
@@ -167,7 +168,8 @@ def stage_curve(chain: dict, out: str) -> str:
             ax.annotate(f"{n}", (xi, ri), textcoords="offset points", xytext=(6, -10),
                         fontsize=7, color=colour)
     ax.set_xticks([st["stage"] for st in stages])
-    ax.set_xlabel("stage of the warm-start chain (numbers beside the points: trials)")
+    ax.set_xlabel(chain.get("xlabel", "stage of the warm-start chain")
+                  + " (numbers beside the points: trials)")
     ax.set_ylabel(f"{chain['metric']} success (%), 95 % Wilson interval")
     ax.set_ylim(0, 100)
     ax.grid(True, alpha=0.3)

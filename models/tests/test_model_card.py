@@ -145,3 +145,16 @@ def test_stage_curve_draws_each_series_with_its_interval(tmp_path):
     out = plots.stage_curve(chain, str(tmp_path / "stages.png"))
     with open(out, "rb") as f:
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+def test_stage_curve_takes_another_x_axis_label(tmp_path, monkeypatch):
+    import matplotlib.axes
+
+    seen = []
+    set_xlabel = matplotlib.axes.Axes.set_xlabel
+    monkeypatch.setattr(matplotlib.axes.Axes, "set_xlabel",
+                        lambda ax, text, **k: seen.append(text) or set_xlabel(ax, text, **k))
+    chain = {"title": "t", "metric": "push", "xlabel": "thousand steps into the run",
+             "stages": [{"stage": 0, "series": {"raw": [166, 200]}}]}
+    plots.stage_curve(chain, str(tmp_path / "steps.png"))
+    assert seen == ["thousand steps into the run (numbers beside the points: trials)"]
