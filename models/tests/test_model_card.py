@@ -40,14 +40,21 @@ def test_metadata_only_keeps_the_text_and_carries_the_measured_rates(tmp_path):
     assert open(card).read().count("model-index:") == 1
 
 
-def test_training_curve_is_drawn_from_metrics_jsonl(tmp_path):
+def run_with_metrics(tmp_path, **val_extra):
+    """A run folder whose metrics.jsonl has 20 logged steps and 2 validations."""
     run = tmp_path / "run"
     run.mkdir()
     with open(run / "metrics.jsonl", "w") as f:
         for step in range(20, 401, 20):
             f.write(json.dumps({"step": step, "loss": 1.0 / step, "lr": 1e-4}) + "\n")
             if step % 200 == 0:
-                f.write(json.dumps({"val": {"step": step, "action": 2.0 / step}}) + "\n")
+                val = {"step": step, "action": 2.0 / step, **{k: v / step for k, v in val_extra.items()}}
+                f.write(json.dumps({"val": val}) + "\n")
+    return run
+
+
+def test_training_curve_is_drawn_from_metrics_jsonl(tmp_path):
+    run = run_with_metrics(tmp_path)
     out = plots.training_curve(str(run), str(tmp_path / "curve.png"))
     with open(out, "rb") as f:
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
@@ -57,14 +64,7 @@ def test_the_training_curve_draws_the_moving_average_s_validation_when_there_is_
                                                                                    monkeypatch):
     import matplotlib.figure
 
-    run = tmp_path / "run"
-    run.mkdir()
-    with open(run / "metrics.jsonl", "w") as f:
-        for step in range(20, 401, 20):
-            f.write(json.dumps({"step": step, "loss": 1.0 / step, "lr": 1e-4}) + "\n")
-            if step % 200 == 0:
-                f.write(json.dumps({"val": {"step": step, "action": 2.0 / step,
-                                            "ema_action": 1.5 / step}}) + "\n")
+    run = run_with_metrics(tmp_path, ema_action=1.5)
     labels = []
     legend = matplotlib.figure.Figure.legend
     monkeypatch.setattr(matplotlib.figure.Figure, "legend",
