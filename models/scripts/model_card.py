@@ -92,20 +92,20 @@ def card_wall_s(card: str) -> float | None:
     return float(found.group(1)) if found else None
 
 
-def shipped_checkpoint_text(run: str, sel: dict, summary: dict) -> str | None:
+def shipped_checkpoint_text(run: str, sel: dict, summary: dict, averaged: bool) -> str | None:
     """The line naming the shipped checkpoint where the selection took one of this run's
-    earlier steps, not its last (the run's own figures above are of its whole length), or its
-    moving average of the weights (``ema_*.pt``) rather than the raw weights."""
+    earlier steps, not its last (the run's own figures above are of its whole length), or a
+    moving average of the weights (``averaged``: the ONNX carries ``geeco.ema``) rather than
+    the raw weights."""
     chosen = sel.get("selected", {})
     step = chosen.get("step")
     ours = os.path.dirname(os.path.abspath(chosen.get("checkpoint", ""))) == os.path.abspath(run)
-    ema = os.path.basename(chosen.get("checkpoint", "")).startswith("ema_")
-    if not ours or step is None or (step == summary.get("step") and not ema):
+    if not ours or step is None or (step == summary.get("step") and not averaged):
         return None
     rows = read_metrics(run)[0] if os.path.exists(os.path.join(run, "metrics.jsonl")) else []
     walls = cumulative_wall_s(rows) if rows and all("wall_s" in r for r in rows) else []
     at = next((w for r, w in zip(rows, walls) if r.get("step") == step), None)
-    what = f"the moving average of the weights at step {step}" if ema else f"step {step}"
+    what = f"the moving average of the weights at step {step}" if averaged else f"step {step}"
     return (f"- Shipped checkpoint: {what} of this run (the selection below)"
             + (f", reached after {at:.0f} s of it." if at is not None else "."))
 
@@ -234,7 +234,7 @@ def main() -> None:
             v = summary[key]
             lines.append(f"- {label}: {v:.4g}" if isinstance(v, float) else f"- {label}: {v}")
     sel = _json(os.path.join(a.run, "selection.json"))
-    shipped = shipped_checkpoint_text(a.run, sel, summary)
+    shipped = shipped_checkpoint_text(a.run, sel, summary, "geeco.ema" in meta)
     if shipped:
         lines.append(shipped)
     wall = summary.get("wall_s_total", 0.0)

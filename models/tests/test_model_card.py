@@ -123,15 +123,15 @@ def test_a_shipped_checkpoint_before_the_runs_last_is_named(tmp_path):
         json.dumps({"step": 4000, "loss": 0.1, "wall_s": 1766.1}) + "\n"
         + json.dumps({"step": 8000, "loss": 0.1, "wall_s": 3120.0}) + "\n")
     sel = {"selected": {"checkpoint": str(run / "step_4000.pt"), "step": 4000}}
-    text = model_card.shipped_checkpoint_text(str(run), sel, {"step": 8000})
+    text = model_card.shipped_checkpoint_text(str(run), sel, {"step": 8000}, False)
     assert text == "- Shipped checkpoint: step 4000 of this run (the selection below), reached after 1766 s of it."
     # the run's last step, or a checkpoint of another run: nothing to add
-    assert model_card.shipped_checkpoint_text(str(run), sel, {"step": 4000}) is None
+    assert model_card.shipped_checkpoint_text(str(run), sel, {"step": 4000}, False) is None
     other = {"selected": {"checkpoint": str(tmp_path / "base.onnx"), "step": 20000}}
-    assert model_card.shipped_checkpoint_text(str(run), other, {"step": 8000}) is None
-    # the moving average at the run's last step is not its raw weights: named too
+    assert model_card.shipped_checkpoint_text(str(run), other, {"step": 8000}, False) is None
+    # an averaged export (geeco.ema) at the run's last step is not its raw weights: named too
     avg = {"selected": {"checkpoint": str(run / "ema_last.pt"), "step": 8000}}
-    assert model_card.shipped_checkpoint_text(str(run), avg, {"step": 8000}) == (
+    assert model_card.shipped_checkpoint_text(str(run), avg, {"step": 8000}, True) == (
         "- Shipped checkpoint: the moving average of the weights at step 8000 of this run "
         "(the selection below), reached after 3120 s of it.")
 
