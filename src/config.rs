@@ -99,6 +99,11 @@ pub struct ModelConfig {
     /// AMX tiles, near-f32 accuracy) or `amx-bf16` (fastest, lossy); see `docs/perf.md`.
     #[serde(default)]
     pub engine: crate::engine::Engine,
+    /// Moves whose largest axis is below this many command units (1 unit = 5 cm) are sent as
+    /// no move, so the arm holds still instead of creeping; 0 = off. A policy's own setting,
+    /// chosen on the validation split beside it (docs/control_interface.md, "Deadband").
+    #[serde(default)]
+    pub deadband: f32,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -308,6 +313,16 @@ impl Config {
         }
         if let Err(reason) = self.model.engine.check_available() {
             return Err(bad("model.engine", reason));
+        }
+        // A deadband of a whole unit would hold every command the policy can send.
+        if !(0.0..1.0).contains(&self.model.deadband) {
+            return Err(bad(
+                "model.deadband",
+                format!(
+                    "must be in [0, 1) command units (0 = off), got {}",
+                    self.model.deadband
+                ),
+            ));
         }
         if self.ipc.prefix.is_empty()
             || self.ipc.prefix.len() > 64

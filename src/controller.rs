@@ -47,6 +47,8 @@ pub struct Controller {
     /// Publish time of the last accepted task (0: none yet).
     last_task_ns: u64,
     frame_rate: FrameRate,
+    /// Moves below this (largest axis, command units) are sent as no move (0: off).
+    deadband: f32,
 }
 
 /// The frame-rate guard: a token bucket of two frames over capture time (see
@@ -92,6 +94,7 @@ impl Controller {
             tasks_seq: SeqTracker::default(),
             last_task_ns: 0,
             frame_rate: FrameRate::default(),
+            deadband: 0.0,
             policy,
         }
     }
@@ -105,6 +108,14 @@ impl Controller {
     /// 0 (the default) accepts any rate: lockstep runs.
     pub fn set_min_frame_interval_ns(&mut self, ns: u64) {
         self.frame_rate.interval_ns = ns;
+    }
+
+    /// Moves whose largest axis is below `units` are sent as no move (`[model] deadband`):
+    /// a policy that has finished its task otherwise keeps sending small moves, and the arm
+    /// creeps until the scene looks like one in which it should act again. 0 (the default)
+    /// sends every move as the policy gives it.
+    pub fn set_deadband(&mut self, units: f32) {
+        self.deadband = units;
     }
 
     pub fn policy(&self) -> &Policy {
@@ -234,7 +245,19 @@ impl Controller {
 
     /// Runs the policy on the prepared inputs.
     pub fn infer(&mut self) -> Result<PolicyOutput, InferError> {
-        self.policy.step()
+        let mut out = self.policy.step()?;
+        out.dee = hold_small_move(out.dee, self.deadband);
+        Ok(out)
+    }
+}
+
+/// `dee`, or no move when none of its axes reaches `deadband` (the gripper command is left
+/// alone: a policy holding a grasp still sends "close").
+fn hold_small_move(dee: [f32; 3], deadband: f32) -> [f32; 3] {
+    if dee.iter().all(|d| d.abs() < deadband) {
+        [0.0; 3]
+    } else {
+        dee
     }
 }
 
@@ -292,6 +315,42 @@ mod tests {
                 g.check(t).map(|left| g.accept(t, left)).is_ok()
             })
             .collect()
+    }
+
+    #[test]
+    fn the_deadband_holds_only_moves_small_on_every_axis() {
+        assert_eq!(hold_small_move([0.04, -0.049, 0.0], 0.05), [0.0; 3]);
+        // One axis at the deadband keeps the whole move, the small axes included.
+        assert_eq!(
+            hold_small_move([0.01, -0.05, 0.02], 0.05),
+            [0.01, -0.05, 0.02]
+        );
+        assert_eq!(hold_small_move([0.5, 0.0, 0.0], 0.05), [0.5, 0.0, 0.0]);
+        // Off: even the smallest move is sent.
+        assert_eq!(hold_small_move([1e-6, 0.0, -1e-6], 0.0), [1e-6, 0.0, -1e-6]);
+    }
+
+    #[test]
+    fn the_controller_sends_a_held_move_and_keeps_the_gripper() {
+        let model = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/tiny_geeco-f.onnx");
+        let with = |deadband: f32| {
+            let mut ctl = Controller::new(Policy::load(std::path::Path::new(model)).unwrap());
+            ctl.set_deadband(deadband);
+            ctl.infer().unwrap()
+        };
+        let free = with(0.0);
+        let peak = free.dee.iter().fold(0.0_f32, |m, d| m.max(d.abs()));
+        assert!(
+            peak > 0.0 && peak < 0.99,
+            "the test model's move: {:?}",
+            free.dee
+        );
+        // The same first step of the same model: at its largest axis the move is sent, just
+        // above it the move is held and the gripper command is the policy's.
+        assert_eq!(with(peak).dee, free.dee);
+        let held = with(peak + 1e-3);
+        assert_eq!(held.dee, [0.0; 3]);
+        assert_eq!(held.gripper, free.gripper);
     }
 
     #[test]

@@ -181,6 +181,13 @@ impl Daemon {
             meta.dataset
         );
         let mut ctl = Controller::new(policy);
+        ctl.set_deadband(cfg.model.deadband);
+        if cfg.model.deadband > 0.0 {
+            log::info!(
+                "deadband: moves below {} units on every axis are sent as no move",
+                cfg.model.deadband
+            );
+        }
         ctl.set_min_frame_interval_ns((cfg.control.min_frame_interval_ms * 1e6) as u64);
         let bus = Bus::new(node_name)?;
         let ports = bus.controller_ports(&ServiceNames::new(&cfg.ipc.prefix))?;

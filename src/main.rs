@@ -42,6 +42,10 @@ enum Cmd {
         /// Write the latency report here instead of the config's `telemetry.report`.
         #[arg(long)]
         report: Option<PathBuf>,
+        /// Use this deadband (command units; 0 = off) instead of the config's
+        /// `model.deadband`: moves below it on every axis are sent as no move.
+        #[arg(long)]
+        deadband: Option<f32>,
     },
     /// Validate a configuration file and its model (loaded and run once, as `run` would) and
     /// print the effective configuration (defaults filled in). Exits with code 2 and names the
@@ -79,6 +83,7 @@ fn main() -> ExitCode {
             model,
             prefix,
             report,
+            deadband,
         } => {
             let mut cfg = match Config::read(&config) {
                 Ok(c) => c,
@@ -95,6 +100,9 @@ fn main() -> ExitCode {
             }
             if let Some(r) = report {
                 cfg.telemetry.report = r;
+            }
+            if let Some(d) = deadband {
+                cfg.model.deadband = d;
             }
             if let Err(e) = cfg.validate(&config.display().to_string()) {
                 eprintln!("error: {e}");

@@ -49,6 +49,11 @@ const BAD: &[(&str, &[&str])] = &[
     ),
     ("bad_no_model.toml", &["missing field", "model"]),
     ("bad_cpu.toml", &["rt.cpu", "512"]),
+    (
+        "bad_deadband.toml",
+        &["model.deadband", "[0, 1) command units", "1.5"],
+    ),
+    ("bad_deadband_nan.toml", &["model.deadband", "NaN"]),
     ("bad_syntax.toml", &["bad_syntax.toml"]),
 ];
 

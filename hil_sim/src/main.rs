@@ -442,6 +442,7 @@ fn run(cli: Cli) -> Result<bool> {
                 videos: 0,
                 config,
                 geeco,
+                deadband: None,
                 stop_after_ms: 200,
                 command_timeout_ms: 10_000,
                 heartbeat_timeout_ms: 3_000,

@@ -233,6 +233,7 @@ fn lockstep_report_has_the_documented_schema() {
     assert!(out.status.success(), "{stdout}\n{stderr}");
     let r = read_report(&report);
     check_schema(&r, 3, 6);
+    assert_eq!(r["deadband"], 0.0, "the shipped lockstep config has none");
     assert_eq!(r["complete"], true);
     assert_eq!(r["failure"], Value::Null);
     assert_eq!(r["jobs"], 1);
@@ -279,11 +280,15 @@ fn parallel_shards_merge_into_one_report() {
     let before = iceoryx_files();
     let dir = workdir("jobs");
     let report = dir.join("eval.json");
-    let out = eval_cmd(&report, 3, 5, &["--jobs", "2"]).output().unwrap();
+    let out = eval_cmd(&report, 3, 5, &["--jobs", "2", "--deadband", "0.05"])
+        .output()
+        .unwrap();
     let (stdout, stderr) = text(&out);
     assert!(out.status.success(), "{stdout}\n{stderr}");
     let r = read_report(&report);
     check_schema(&r, 3, 5);
+    // Each shard's daemon ran with the deadband asked for, and the report says so.
+    assert_eq!(r["deadband"], 0.05);
     assert_eq!(
         (r["complete"].clone(), r["jobs"].clone()),
         (Value::Bool(true), 2.into())
@@ -305,6 +310,16 @@ fn parallel_shards_merge_into_one_report() {
     }
     assert!(!stderr.contains("INCOMPLETE"), "{stderr}");
     assert!(dir.join("eval.shard-2-of-2.daemon.json").exists());
+    for s in [
+        "eval.shard-1-of-2.daemon.log",
+        "eval.shard-2-of-2.daemon.log",
+    ] {
+        let log = std::fs::read_to_string(dir.join(s)).unwrap();
+        assert!(
+            log.contains("deadband: moves below 0.05 units"),
+            "{s}: {log}"
+        );
+    }
     assert!(stderr.contains("[shard 2/2]"), "{stderr}");
     assert_nothing_left(&before);
 }

@@ -80,21 +80,24 @@ def sha256(path: str) -> str:
         return hashlib.sha256(f.read()).hexdigest()
 
 
-def earlier_scores(selections: list[str], scenario: str, trials: int, seed: int) -> dict:
+def earlier_scores(selections: list[str], scenario: str, trials: int, seed: int,
+                   deadband: float) -> dict:
     """``{sha256: candidate entry}`` of the earlier selection files that scored ``scenario`` on
-    the validation split with the same seed and trial count; entries without a hash (written
-    before the hash was recorded) cannot be matched and are left out."""
+    the validation split with the same seed, trial count and daemon deadband (files from before
+    the deadband ran without one); entries without a hash (written before the hash was
+    recorded) cannot be matched and are left out."""
     found = {}
     for path in selections:
         try:
             sel = json.load(open(path))
         except (OSError, json.JSONDecodeError) as e:
             sys.exit(f"select_checkpoint: --reuse {path}: cannot read it: {e}")
-        if (sel.get("scenario"), sel.get("split"), sel.get("trials"), sel.get("seed")) != (
-                scenario, "val", trials, seed):
+        if (sel.get("scenario"), sel.get("split"), sel.get("trials"), sel.get("seed"),
+                sel.get("deadband", 0.0)) != (scenario, "val", trials, seed, deadband):
             print(f"select_checkpoint: --reuse {path}: scored {sel.get('scenario')} on "
-                  f"{sel.get('trials')} {sel.get('split')} trials of seed {sel.get('seed')}, "
-                  f"not {scenario} on {trials} val trials of seed {seed}: not reused", flush=True)
+                  f"{sel.get('trials')} {sel.get('split')} trials of seed {sel.get('seed')} with "
+                  f"deadband {sel.get('deadband', 0.0)}, not {scenario} on {trials} val trials "
+                  f"of seed {seed} with deadband {deadband}: not reused", flush=True)
             continue
         for c in sel.get("candidates", []):
             if c.get("sha256") and os.path.exists(c.get("report", "")):
@@ -111,6 +114,9 @@ def main() -> None:
     p.add_argument("--jobs", type=int, default=1)
     p.add_argument("--out", required=True, help="where the selected ONNX goes")
     p.add_argument("--candidates", nargs="*", help="checkpoint files (default: all kept ones)")
+    p.add_argument("--deadband", type=float, default=0.0,
+                   help="the daemon's deadband for every candidate (hil_sim eval --deadband); "
+                        "0 = off")
     p.add_argument("--reuse", nargs="*", default=[], metavar="SELECTION_JSON",
                    help="earlier selection.json files whose scores of the same ONNX bytes (same "
                         "scenario, val split, seed, trials) are taken instead of re-running them")
@@ -124,7 +130,7 @@ def main() -> None:
     os.makedirs(onnx_dir, exist_ok=True)
     import torch
 
-    reusable = earlier_scores(a.reuse, a.scenario, a.trials, a.seed)
+    reusable = earlier_scores(a.reuse, a.scenario, a.trials, a.seed, a.deadband)
     results, seen = [], set()
     for ck, name in candidates(a.run, a.candidates):
         if ck.endswith(".onnx"):
@@ -145,10 +151,12 @@ def main() -> None:
             report = reusable[digest]["report"]
             reused = {"reused_from": reusable[digest]["reused_from"]}
         else:
-            report = os.path.join(a.run, "onnx", f"{name}.val.json")
+            held = f".deadband{a.deadband:g}" if a.deadband else ""
+            report = os.path.join(a.run, "onnx", f"{name}.val{held}.json")
             subprocess.run([hil_sim, "eval", "--model", onnx, "--scenario", a.scenario,
                             "--trials", str(a.trials), "--mode", "lockstep", "--split", "val",
-                            "--seed", str(a.seed), "--jobs", str(a.jobs), "--report", report],
+                            "--seed", str(a.seed), "--jobs", str(a.jobs), "--deadband",
+                            str(a.deadband), "--report", report],
                            check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
             reused = {}
         r = json.load(open(report))
@@ -165,7 +173,7 @@ def main() -> None:
     best = max(results, key=lambda x: (rank(x, skill), x["step"]))
     shutil.copyfile(best["onnx"], a.out)
     sel = {"scenario": a.scenario, "split": "val", "trials": a.trials, "seed": a.seed,
-           "order": list(ORDER[skill]), "candidates": results, "selected": best}
+           "deadband": a.deadband, "order": list(ORDER[skill]), "candidates": results, "selected": best}
     with open(os.path.join(a.run, "selection.json"), "w") as f:
         json.dump(sel, f, indent=2)
     print(f"selected {best['checkpoint']} (step {best['step']}) -> {a.out}")

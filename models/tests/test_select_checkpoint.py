@@ -62,16 +62,25 @@ def selection(path, report, **over):
 def test_an_earlier_score_of_the_same_bytes_split_seed_and_trials_is_reused(tmp_path):
     report = touch(tmp_path / "r.val.json")
     sel = selection(tmp_path / "selection.json", report)
-    got = select_checkpoint.earlier_scores([sel], "goal2cube2-pick", 200, 7)
+    got = select_checkpoint.earlier_scores([sel], "goal2cube2-pick", 200, 7, 0.0)
     assert got["ab" * 32]["report"] == report
     assert got["ab" * 32]["reused_from"] == os.path.abspath(sel)
 
 
 @pytest.mark.parametrize("over", [{"trials": 60}, {"seed": 8}, {"split": "test"},
-                                  {"scenario": "goal2cube2-push"}])
-def test_a_score_of_another_split_seed_scenario_or_trial_count_is_not_reused(tmp_path, over):
+                                  {"scenario": "goal2cube2-push"}, {"deadband": 0.03}])
+def test_a_score_of_another_split_seed_scenario_trial_count_or_deadband_is_not_reused(tmp_path,
+                                                                                      over):
     sel = selection(tmp_path / "selection.json", touch(tmp_path / "r.val.json"), **over)
-    assert select_checkpoint.earlier_scores([sel], "goal2cube2-pick", 200, 7) == {}
+    assert select_checkpoint.earlier_scores([sel], "goal2cube2-pick", 200, 7, 0.0) == {}
+
+
+def test_a_score_with_the_same_deadband_is_reused_and_one_from_before_it_ran_without(tmp_path):
+    held = selection(tmp_path / "held.json", touch(tmp_path / "h.val.json"), deadband=0.03)
+    old = selection(tmp_path / "old.json", touch(tmp_path / "o.val.json"))  # no deadband key
+    assert select_checkpoint.earlier_scores([held], "goal2cube2-pick", 200, 7, 0.03)
+    assert select_checkpoint.earlier_scores([old], "goal2cube2-pick", 200, 7, 0.0)
+    assert select_checkpoint.earlier_scores([old], "goal2cube2-pick", 200, 7, 0.03) == {}
 
 
 def test_an_entry_without_a_hash_or_without_its_report_is_not_reused(tmp_path):
@@ -80,11 +89,11 @@ def test_an_entry_without_a_hash_or_without_its_report_is_not_reused(tmp_path):
     del old["candidates"][0]["sha256"]  # written before hashes were recorded
     (tmp_path / "b.json").write_text(json.dumps(old))
     assert select_checkpoint.earlier_scores([sel, str(tmp_path / "b.json")],
-                                            "goal2cube2-pick", 200, 7) == {}
+                                            "goal2cube2-pick", 200, 7, 0.0) == {}
 
 
 def test_an_unreadable_reuse_file_is_named(tmp_path):
     bad = tmp_path / "selection.json"
     bad.write_text("{not json")
     with pytest.raises(SystemExit, match=f"--reuse {bad}: cannot read it"):
-        select_checkpoint.earlier_scores([str(bad)], "goal2cube2-pick", 200, 7)
+        select_checkpoint.earlier_scores([str(bad)], "goal2cube2-pick", 200, 7, 0.0)

@@ -196,6 +196,7 @@ mod tests {
             ticks: 1001,
             deadline_misses: 1,
             deadline_ms: 30.0,
+            deadband: 0.0,
             latency_ms: Latency {
                 count: 1001,
                 mean: 3.2,

@@ -128,12 +128,14 @@ impl DaemonFiles {
     }
 }
 
-/// Starts `geeco run` with the given config, model, service prefix and report path.
+/// Starts `geeco run` with the given config, model, service prefix and report path, and the
+/// deadband if one is given (else the config's).
 pub fn spawn_daemon(
     program: &Path,
     config: &Path,
     model: &Path,
     prefix: &str,
+    deadband: Option<f32>,
     files: &DaemonFiles,
 ) -> Result<ChildProc, EvalError> {
     let _ = std::fs::remove_file(&files.report);
@@ -158,5 +160,8 @@ pub fn spawn_daemon(
         .stdin(Stdio::null())
         .stdout(log)
         .stderr(log2);
+    if let Some(d) = deadband {
+        cmd.arg("--deadband").arg(d.to_string());
+    }
     ChildProc::spawn(cmd, "the geeco daemon", program)
 }

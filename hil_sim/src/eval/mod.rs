@@ -79,6 +79,11 @@ pub struct EvalArgs {
     /// The geeco daemon binary [default: `geeco` next to this executable].
     #[arg(long)]
     pub geeco: Option<PathBuf>,
+    /// The daemon's deadband in command units [default: the config's `model.deadband`, 0 in
+    /// the shipped configs]: moves below it on every axis are sent as no move. The report
+    /// records the value the daemon ran with.
+    #[arg(long)]
+    pub deadband: Option<f32>,
     /// realtime: stop the arm after this many ms without a valid command.
     #[arg(long, default_value_t = 200)]
     pub stop_after_ms: u64,

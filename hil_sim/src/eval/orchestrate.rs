@@ -232,6 +232,7 @@ pub fn run_shard(
         &args.config_path(),
         &args.model,
         &prefix,
+        args.deadband,
         &files,
     )?;
     log::info!(

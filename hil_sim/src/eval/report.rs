@@ -30,6 +30,8 @@ pub struct DaemonStats {
     pub ticks: u64,
     pub deadline_misses: u64,
     pub deadline_ms: f64,
+    /// The deadband the daemon ran with (`model.deadband`, command units; 0 = off).
+    pub deadband: f32,
     pub latency_ms: Latency,
     /// Non-empty 10 us buckets: (lower edge ms, count).
     pub latency_histogram: Vec<(f64, u64)>,
@@ -50,6 +52,13 @@ struct DaemonReportFile {
 struct DaemonConfigPart {
     #[serde(rename = "loop")]
     control: DaemonLoopPart,
+    model: DaemonModelPart,
+}
+
+#[derive(Deserialize)]
+struct DaemonModelPart {
+    #[serde(default)]
+    deadband: f32,
 }
 
 #[derive(Deserialize)]
@@ -67,6 +76,7 @@ impl DaemonStats {
             ticks: f.ticks,
             deadline_misses: f.deadline_misses,
             deadline_ms: f.config.control.deadline_ms,
+            deadband: f.config.model.deadband,
             latency_ms: f.latency_ms,
             latency_histogram: f.latency_histogram,
         })
@@ -103,6 +113,7 @@ impl DaemonStats {
             ticks: parts.iter().map(|p| p.ticks).sum(),
             deadline_misses: parts.iter().map(|p| p.deadline_misses).sum(),
             deadline_ms: first.deadline_ms,
+            deadband: first.deadband,
             latency_ms: Latency {
                 count,
                 mean: if count == 0 {
@@ -157,6 +168,10 @@ pub struct EvalReport {
     pub latency_ms: Option<Latency>,
     pub deadline_ms: Option<f64>,
     pub deadline_misses: Option<u64>,
+    /// The daemon's deadband (command units; 0 = off); null without a daemon report. Reports
+    /// from before the deadband existed have none: their daemons ran without one.
+    #[serde(default)]
+    pub deadband: Option<f32>,
     /// Frames the daemon acted on.
     pub ticks: Option<u64>,
     /// Frames the simulator sent.
@@ -220,6 +235,7 @@ impl EvalReport {
             latency_ms: daemon.as_ref().map(|d| d.latency_ms),
             deadline_ms: daemon.as_ref().map(|d| d.deadline_ms),
             deadline_misses: daemon.as_ref().map(|d| d.deadline_misses),
+            deadband: daemon.as_ref().map(|d| d.deadband),
             ticks: daemon.as_ref().map(|d| d.ticks),
             frames: sum(|e| e.steps_done),
             late_commands: sum(|e| e.late),
@@ -240,6 +256,7 @@ impl EvalReport {
             ticks: self.ticks?,
             deadline_misses: self.deadline_misses?,
             deadline_ms: self.deadline_ms?,
+            deadband: self.deadband.unwrap_or(0.0),
             latency_ms: self.latency_ms?,
             latency_histogram: self.latency_histogram.clone(),
         })
@@ -351,6 +368,7 @@ mod tests {
             ticks: count,
             deadline_misses: 1,
             deadline_ms: 30.0,
+            deadband: 0.0,
             latency_ms: Latency {
                 count,
                 mean,
