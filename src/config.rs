@@ -99,11 +99,12 @@ pub struct ModelConfig {
     /// AMX tiles, near-f32 accuracy) or `amx-bf16` (fastest, lossy); see `docs/perf.md`.
     #[serde(default)]
     pub engine: crate::engine::Engine,
-    /// Moves whose largest axis is below this many command units (1 unit = 5 cm) are sent as
-    /// no move, so the arm holds still instead of creeping; 0 = off. A policy's own setting,
-    /// chosen on the validation split beside it (docs/control_interface.md, "Deadband").
-    #[serde(default)]
-    pub deadband: f32,
+    /// Moves none of whose axes reaches this many command units (1 unit = 5 cm) are sent as no
+    /// move, so the arm holds still instead of creeping; 0 = off. Unset, the model's own
+    /// (`geeco.deadband`, chosen on the validation split with it; 0 if it has none); see
+    /// docs/contracts.md §2, "From the outputs to a command".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub deadband: Option<f32>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -315,13 +316,10 @@ impl Config {
             return Err(bad("model.engine", reason));
         }
         // A deadband of a whole unit would hold every command the policy can send.
-        if !(0.0..1.0).contains(&self.model.deadband) {
+        if let Some(d) = self.model.deadband.filter(|d| !(0.0..1.0).contains(d)) {
             return Err(bad(
                 "model.deadband",
-                format!(
-                    "must be in [0, 1) command units (0 = off), got {}",
-                    self.model.deadband
-                ),
+                format!("must be in [0, 1) command units (0 = off), got {d}"),
             ));
         }
         if self.ipc.prefix.is_empty()

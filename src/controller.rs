@@ -118,6 +118,10 @@ impl Controller {
         self.deadband = units;
     }
 
+    pub fn deadband(&self) -> f32 {
+        self.deadband
+    }
+
     pub fn policy(&self) -> &Policy {
         &self.policy
     }

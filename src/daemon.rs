@@ -71,6 +71,8 @@ pub struct Counters {
 pub struct LatencyReport {
     pub model: ModelMeta,
     pub config: Config,
+    /// The deadband the controller ran with: the config's `model.deadband`, else the model's.
+    pub deadband: f32,
     pub granted: Granted,
     pub ticks: u64,
     pub deadline_misses: u64,
@@ -180,12 +182,16 @@ impl Daemon {
             meta.train_steps,
             meta.dataset
         );
+        let deadband = cfg.model.deadband.unwrap_or(meta.deadband);
         let mut ctl = Controller::new(policy);
-        ctl.set_deadband(cfg.model.deadband);
-        if cfg.model.deadband > 0.0 {
+        ctl.set_deadband(deadband);
+        if deadband > 0.0 {
+            let whose = match cfg.model.deadband {
+                Some(_) => "from the config or --deadband",
+                None => "the model's own",
+            };
             log::info!(
-                "deadband: moves below {} units on every axis are sent as no move",
-                cfg.model.deadband
+                "deadband ({whose}): moves below {deadband} units on every axis are sent as no move"
             );
         }
         ctl.set_min_frame_interval_ns((cfg.control.min_frame_interval_ms * 1e6) as u64);
@@ -574,6 +580,7 @@ impl Daemon {
         LatencyReport {
             model: self.ctl.policy().meta().clone(),
             config: self.cfg.clone(),
+            deadband: self.ctl.deadband(),
             granted: self.granted,
             ticks: s.ticks,
             deadline_misses: s.deadline_misses,

@@ -42,8 +42,8 @@ enum Cmd {
         /// Write the latency report here instead of the config's `telemetry.report`.
         #[arg(long)]
         report: Option<PathBuf>,
-        /// Use this deadband (command units; 0 = off) instead of the config's
-        /// `model.deadband`: moves below it on every axis are sent as no move.
+        /// Use this deadband (command units; 0 = off) instead of the config's `model.deadband`
+        /// or the model's own: moves below it on every axis are sent as no move.
         #[arg(long)]
         deadband: Option<f32>,
     },
@@ -101,8 +101,8 @@ fn main() -> ExitCode {
             if let Some(r) = report {
                 cfg.telemetry.report = r;
             }
-            if let Some(d) = deadband {
-                cfg.model.deadband = d;
+            if deadband.is_some() {
+                cfg.model.deadband = deadband;
             }
             if let Err(e) = cfg.validate(&config.display().to_string()) {
                 eprintln!("error: {e}");

@@ -136,6 +136,9 @@ pub struct ModelMeta {
     pub train_steps: String,
     pub commit: String,
     pub aux_frame: String,
+    /// The model's own deadband (`geeco.deadband`, command units; 0 when the model has none):
+    /// the one it was selected with (docs/contracts.md §2).
+    pub deadband: f32,
     pub path: String,
 }
 
@@ -361,6 +364,20 @@ impl Policy {
             });
         }
 
+        let deadband = match props.get("geeco.deadband") {
+            None => 0.0,
+            Some(found) => found
+                .parse::<f32>()
+                .ok()
+                .filter(|d| (0.0..1.0).contains(d))
+                .ok_or_else(|| ModelError::BadMetadata {
+                    path: p.clone(),
+                    key: "geeco.deadband",
+                    found: found.clone(),
+                    expected: "a number in [0, 1) (command units)",
+                })?,
+        };
+
         let graph = proto.graph.as_ref().ok_or_else(|| ModelError::Parse {
             path: p.clone(),
             reason: "no graph".into(),
@@ -473,6 +490,7 @@ impl Policy {
             train_steps: text("geeco.train_steps"),
             commit: text("geeco.commit"),
             aux_frame: text("geeco.aux_frame"),
+            deadband,
             path: p,
         };
         let mut policy = Self {

@@ -56,6 +56,28 @@ fn missing_metadata_is_named() {
 }
 
 #[test]
+fn a_deadband_outside_0_to_1_is_refused_and_one_inside_is_the_models() {
+    for bad in ["1.5", "-0.1", "NaN", "hold"] {
+        let mut m = tiny();
+        set_meta(&mut m, "geeco.deadband", bad);
+        assert_mentions(
+            &load_broken("deadband", &m),
+            &["'geeco.deadband'", &format!("'{bad}'"), "[0, 1)"],
+        );
+    }
+    let mut m = tiny();
+    set_meta(&mut m, "geeco.deadband", "0.03");
+    let dir = std::env::temp_dir().join(format!("geeco-model-deadband-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("deadband.onnx");
+    std::fs::write(&path, m.encode_to_vec()).unwrap();
+    assert_eq!(Policy::load(&path).unwrap().meta().deadband, 0.03);
+    // The committed model has none: off.
+    let plain = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tiny_geeco-f.onnx");
+    assert_eq!(Policy::load(&plain).unwrap().meta().deadband, 0.0);
+}
+
+#[test]
 fn resolution_that_disagrees_with_the_input_shapes_is_reported() {
     let mut m = tiny();
     set_meta(&mut m, "geeco.res", "64");

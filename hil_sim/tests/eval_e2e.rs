@@ -316,7 +316,7 @@ fn parallel_shards_merge_into_one_report() {
     ] {
         let log = std::fs::read_to_string(dir.join(s)).unwrap();
         assert!(
-            log.contains("deadband: moves below 0.05 units"),
+            log.contains("deadband (from the config or --deadband): moves below 0.05 units"),
             "{s}: {log}"
         );
     }

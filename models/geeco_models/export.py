@@ -107,6 +107,25 @@ def metadata(variant, res, k, lam, dataset, train_steps, commit, ema=0.0):
     return meta
 
 
+def set_deadband(path: str, units: float) -> None:
+    """Writes the daemon's deadband for this model (``geeco.deadband``, command units) into an
+    exported file, in place; 0 removes the key. The daemon holds moves below it unless its
+    config says otherwise (docs/contracts.md §2). The graph and weights are left as they are."""
+    import onnx
+
+    if not 0.0 <= units < 1.0:
+        raise ValueError(f"deadband {units}: expected a number in [0, 1) command units")
+    model = onnx.load(path)
+    keep = [(m.key, m.value) for m in model.metadata_props if m.key != "geeco.deadband"]
+    if units:
+        keep.append(("geeco.deadband", f"{float(units):g}"))
+    del model.metadata_props[:]
+    for kk, vv in keep:
+        m = model.metadata_props.add()
+        m.key, m.value = kk, vv
+    onnx.save(model, path)
+
+
 def export_onnx(net: GeecoNet, path: str, meta: dict, verify: bool = True, tol: float = 1e-5):
     """Export ``net`` to ``path`` with ``meta`` as metadata_props; returns max abs diff."""
     import onnx

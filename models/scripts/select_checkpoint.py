@@ -11,7 +11,8 @@ says the new one is better) is taken as it is. Each is run by ``hil_sim eval`` i
 its task success: place, then pick, then reach for pick-and-place; push, then reach for pushing.
 The default candidates leave out the moving averages of ``train --ema`` (``ema_*.pt``): name
 them. The winner's ONNX is copied to --out and the scores are written to RUN/selection.json, each
-with the SHA-256 of the ONNX it scored. Lockstep evaluation is deterministic on one host, so
+with the SHA-256 of the ONNX it scored. With ``--deadband U`` every candidate runs with the
+daemon's deadband U, and the copy at --out carries it as its own (``geeco.deadband``). Lockstep evaluation is deterministic on one host, so
 ``--reuse`` takes the score of a candidate whose ONNX bytes an earlier selection.json scored on
 the same split, seed, scenario and trial count, instead of running it again (say the warm-start
 model, scored when the previous stage was selected). Needs the release binaries (``cargo build --release -p geeco -p hil_sim``).
@@ -30,6 +31,8 @@ import subprocess
 import sys
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
+sys.path.insert(0, os.path.join(ROOT, "models"))
+from geeco_models.export import set_deadband  # noqa: E402
 ORDER = {"pick": ("place", "pick", "reach"), "push": ("push", "reach")}
 
 
@@ -172,6 +175,8 @@ def main() -> None:
     # best score; among equals the later step (more training, same validation success)
     best = max(results, key=lambda x: (rank(x, skill), x["step"]))
     shutil.copyfile(best["onnx"], a.out)
+    # The selected model carries the deadband it was scored with, so the daemon applies it.
+    set_deadband(a.out, a.deadband)
     sel = {"scenario": a.scenario, "split": "val", "trials": a.trials, "seed": a.seed,
            "deadband": a.deadband, "order": list(ORDER[skill]), "candidates": results, "selected": best}
     with open(os.path.join(a.run, "selection.json"), "w") as f:

@@ -9,7 +9,7 @@ import torch
 
 from geeco_models import train
 from geeco_models.export import (OUTPUT_NAMES, export_onnx, input_spec, load_onnx, main as export_main,
-                                 metadata, ort_step, random_inputs, torch_step)
+                                 metadata, ort_step, random_inputs, set_deadband, torch_step)
 from geeco_models.nets import VARIANTS, build
 from conftest import REPO_TESTS_DATA
 
@@ -124,3 +124,20 @@ def test_load_onnx_refuses_what_is_not_a_geeco_export(tmp_path):
     export_onnx(net, p, {"geeco.aux_frame": "world"})
     with pytest.raises(ValueError, match="nometa.onnx: metadata .*geeco.variant"):
         load_onnx(p)
+
+
+def test_set_deadband_writes_replaces_and_removes_the_key_and_leaves_the_graph(tmp_path):
+    net = build(variant="geeco-f", res=16, width=1 / 8, hidden=16)
+    p = str(tmp_path / "m.onnx")
+    export_onnx(net, p, metadata("geeco-f", 16, 4, 1, "ds", 9, "abc123"))
+    graph = onnx.load(p).graph.SerializeToString()
+    meta = lambda: {m.key: m.value for m in onnx.load(p).metadata_props}
+    set_deadband(p, 0.05)
+    set_deadband(p, 0.03)
+    assert meta()["geeco.deadband"] == "0.03" and meta()["geeco.variant"] == "geeco-f"
+    assert list(meta()).count("geeco.deadband") == 1
+    assert onnx.load(p).graph.SerializeToString() == graph
+    set_deadband(p, 0.0)
+    assert "geeco.deadband" not in meta() and len(meta()) == len(KEYS)
+    with pytest.raises(ValueError, match="deadband 1.5: expected a number in \\[0, 1\\)"):
+        set_deadband(p, 1.5)

@@ -79,9 +79,9 @@ pub struct EvalArgs {
     /// The geeco daemon binary [default: `geeco` next to this executable].
     #[arg(long)]
     pub geeco: Option<PathBuf>,
-    /// The daemon's deadband in command units [default: the config's `model.deadband`, 0 in
-    /// the shipped configs]: moves below it on every axis are sent as no move. The report
-    /// records the value the daemon ran with.
+    /// The daemon's deadband in command units [default: the config's `model.deadband`, else
+    /// the model's own `geeco.deadband`, else 0]: moves below it on every axis are sent as no
+    /// move. The report records the value the daemon ran with.
     #[arg(long)]
     pub deadband: Option<f32>,
     /// realtime: stop the arm after this many ms without a valid command.

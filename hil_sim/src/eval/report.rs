@@ -30,7 +30,7 @@ pub struct DaemonStats {
     pub ticks: u64,
     pub deadline_misses: u64,
     pub deadline_ms: f64,
-    /// The deadband the daemon ran with (`model.deadband`, command units; 0 = off).
+    /// The deadband the daemon ran with (command units; 0 = off): the config's or the model's.
     pub deadband: f32,
     pub latency_ms: Latency,
     /// Non-empty 10 us buckets: (lower edge ms, count).
@@ -46,19 +46,14 @@ struct DaemonReportFile {
     latency_ms: Latency,
     latency_histogram: Vec<(f64, u64)>,
     config: DaemonConfigPart,
+    #[serde(default)]
+    deadband: f32,
 }
 
 #[derive(Deserialize)]
 struct DaemonConfigPart {
     #[serde(rename = "loop")]
     control: DaemonLoopPart,
-    model: DaemonModelPart,
-}
-
-#[derive(Deserialize)]
-struct DaemonModelPart {
-    #[serde(default)]
-    deadband: f32,
 }
 
 #[derive(Deserialize)]
@@ -76,7 +71,7 @@ impl DaemonStats {
             ticks: f.ticks,
             deadline_misses: f.deadline_misses,
             deadline_ms: f.config.control.deadline_ms,
-            deadband: f.config.model.deadband,
+            deadband: f.deadband,
             latency_ms: f.latency_ms,
             latency_histogram: f.latency_histogram,
         })
