@@ -52,7 +52,7 @@ train() {
 }
 
 # select RUN SCENARIO OUT.onnx candidates...   (60 validation trials each, or TRIALS, both
-# cores); the selected model gets a card from its validation report, so that a later stage
+# cores; with the daemon's deadband DEADBAND, 0 unless set, which the selected model carries); the selected model gets a card from its validation report, so that a later stage
 # warm-started from it counts its training time. A candidate an earlier selection of this
 # reproduction scored (the stage's start, say) is not run again (select_checkpoint --reuse).
 select_model() {
@@ -63,7 +63,8 @@ select_model() {
     local earlier=()
     mapfile -t earlier < <(compgen -G "$RUNS/*/selection.json" || true)
     "$PY" models/scripts/select_checkpoint.py --run "$RUNS/$run" --scenario "$scenario" \
-        --trials "${TRIALS:-60}" --jobs 2 --out "$out" --candidates "$@" --reuse "${earlier[@]}"
+        --trials "${TRIALS:-60}" --deadband "${DEADBAND:-0}" --jobs 2 --out "$out" \
+        --candidates "$@" --reuse "${earlier[@]}"
     local report
     report="$("$PY" -c 'import json, sys; print(json.load(open(sys.argv[1]))["selected"]["report"])' \
         "$RUNS/$run/selection.json")"

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Reproduces models/geeco-f_goal2cube2-push_64.onnx from nothing: the pick-and-place model's
-# first stage as the warm start, four push recordings, six warm-started push runs with
+# first stage as the warm start, four push recordings, seven warm-started push runs with
 # closed-loop selection on the validation split after each, and the held-out table. The shipped
-# chain trained for 526 min in all on this project's 2-core machine (its card); recording
+# chain trained for 602 min in all on this project's 2-core machine (its card); recording
 # 11000 episodes (3000 took 20 min) and the selections add about three hours. Re-run
 # it to continue after a stop.
 #
@@ -55,7 +55,18 @@ repeat_stage() {   # repeat_stage RUN FROM.onnx OUT.onnx
 }
 repeat_stage f-push-64-stage5 "$RUNS/base3-$MODEL.onnx" "$RUNS/base4-$MODEL.onnx"
 repeat_stage f-push-64-stage6 "$RUNS/base4-$MODEL.onnx" "$RUNS/base5-$MODEL.onnx"
-repeat_stage f-push-64-stage7 "$RUNS/base5-$MODEL.onnx" "$RUNS/$MODEL.onnx"
+repeat_stage f-push-64-stage7 "$RUNS/base5-$MODEL.onnx" "$RUNS/base6-$MODEL.onnx"
+
+# 8. Truncated backpropagation through 4 consecutive windows, with a moving average of the
+#    weights; every candidate (the seventh stage's model among them) scored with the daemon's
+#    deadband 0.03, which the selected model carries (docs/experiments.md, "A deadband on the
+#    daemon's moves" and "Truncated backpropagation through 4 windows").
+train f-push-64-bptt4 --data data/goal2cube2-push-64-dart6k data/goal2cube2-push-64-dart3k-contact \
+    "${F64[@]}" --amp bf16 --seq-len 4 --steps 6000 --lr 1e-4 --lr-decay-from 3000 \
+    --lr-final 1e-5 --init-from "$RUNS/base6-$MODEL.onnx" --keep-every 1500 --val-every 1500 \
+    --ema 0.999
+TRIALS=200 DEADBAND=0.03 select_model f-push-64-bptt4 goal2cube2-push "$RUNS/$MODEL.onnx" \
+    ema_last.pt last.pt ema_step_4500.pt ema_step_3000.pt "$RUNS/base6-$MODEL.onnx"
 
 evaluate "$RUNS/$MODEL.onnx" goal2cube2-push "$RUNS/eval_$MODEL.json"
 card "$RUNS/$MODEL.onnx" "$RUNS/f-push-64-stage7" "$RUNS/eval_$MODEL.json"

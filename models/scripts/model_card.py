@@ -179,6 +179,20 @@ def onnx_meta(path: str) -> dict:
     return {e.key: e.value for e in onnx.load(path, load_external_data=False).metadata_props}
 
 
+def deadband_text(units: str, sel: dict | None) -> str:
+    """What the card says about the model's own deadband (``geeco.deadband``)."""
+    scored = (sel or {}).get("deadband", 0.0)
+    if not scored:
+        how = "the selection above was scored without it"
+    elif f"{scored:g}" == units:
+        how = f"every candidate above was scored with it (`select_checkpoint.py --deadband {scored:g}`)"
+    else:
+        how = f"the selection above was scored with the deadband {scored:g}"
+    return (f"The file carries the daemon's deadband `geeco.deadband = {units}`: a move below "
+            f"{units} units on every axis is sent as no move, unless the daemon's config or "
+            f"`--deadband` says otherwise (docs/contracts.md §2); {how}.")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--onnx", required=True)
@@ -285,6 +299,8 @@ def main() -> None:
                          + " | ".join(f"{100 * c[m]:.1f} %" for m in order) + " |")
     else:
         lines.append(f"{cfg.get('selection')}.")
+    if meta.get("geeco.deadband"):
+        lines += ["", deadband_text(meta["geeco.deadband"], sel)]
     lines += stage_lines(a.out, os.path.basename(a.onnx)[:-len(".onnx")])
     lines += ["", "## Closed-loop success (hil_sim eval)", ""]
     for r in evals:
@@ -293,7 +309,9 @@ def main() -> None:
         lat = r.get("latency_ms", {})
         lines += [
             f"`{r['scenario']}`, {r.get('split', 'test')} split of seed {r.get('seed')}, "
-            f"{r['trials']} trials, {r['mode']}, complete: {r.get('complete')}",
+            f"{r['trials']} trials, {r['mode']}"
+            + (f", the daemon's deadband {r['deadband']:g}" if r.get("deadband") else "")
+            + f", complete: {r.get('complete')}",
             "",
             "| " + " | ".join(names) + " |",
             "| " + " | ".join("---" for _ in names) + " |",

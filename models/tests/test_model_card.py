@@ -158,3 +158,15 @@ def test_stage_curve_takes_another_x_axis_label(tmp_path, monkeypatch):
              "stages": [{"stage": 0, "series": {"raw": [166, 200]}}]}
     plots.stage_curve(chain, str(tmp_path / "steps.png"))
     assert seen == ["thousand steps into the run (numbers beside the points: trials)"]
+
+
+def test_the_deadband_a_model_carries_is_told_with_how_its_selection_was_scored():
+    spec = importlib.util.spec_from_file_location("model_card", SCRIPT)
+    model_card = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(model_card)
+    scored = model_card.deadband_text("0.03", {"deadband": 0.03})
+    assert "`geeco.deadband = 0.03`" in scored and "`select_checkpoint.py --deadband 0.03`" in scored
+    # a selection run without it (older) or with another value is not said to have used it
+    for sel in ({}, {"deadband": 0.0}, None):
+        assert "scored without it" in model_card.deadband_text("0.03", sel)
+    assert "scored with the deadband 0.05" in model_card.deadband_text("0.03", {"deadband": 0.05})
