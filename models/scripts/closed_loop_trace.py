@@ -2,18 +2,18 @@
 
     .venv/bin/python models/scripts/closed_loop_trace.py --onnx models/X.onnx \
         --scenario goal2cube2-push --split val --seed 7 --trials 0 5 17 [--steps 200] \
-        [--out runs/trace.npz]
+        [--deadband U] [--out runs/trace.npz]      # --trials -200: the first 200 trials
 
 Runs the ONNX in onnxruntime in ``geeco_gym`` (hil_sim's own episodes, physics and metrics),
 with the runtime's inputs (the K = 4 frame buffer left-padded at the start, its dynamic image,
-the current-against-target dynamic image, the LSTM state carried from zero), and at every step
-also asks the relabelling expert what it would command in the state the policy reached. It
-prints, per trial, the outcome and where the policy's path parts from the expert's: the first
-step the object is within 5 cm of its goal, whether it left again, the object's distance to
-the goal at the end, and the mean |policy - expert| command before and after the first
-success. ``--out`` keeps the per-step arrays (policy and expert commands, ee, object, goal) for
-plots. Closed loop here is the gym's, not the daemon's: the numbers agree with ``hil_sim eval``
-to onnxruntime's rounding, not bit for bit.
+the current-against-target dynamic image, the LSTM state carried from zero, the model's
+deadband), and at every step also asks the relabelling expert what it would command in the
+state the policy reached. It prints, per trial, the outcome and where the policy's path parts
+from the expert's: the first step the object is within 5 cm of its goal, whether it left
+again, the object's distance to the goal at the end, and the mean |policy - expert| command
+before and after the first success. ``--out`` keeps the per-step arrays (policy and expert
+commands, ee, object, goal) for plots. Closed loop here is the gym's, not the daemon's: the
+numbers agree with ``hil_sim eval`` to onnxruntime's rounding, not bit for bit.
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ def run_trial(sess: ort.InferenceSession, env, split: str, seed: int, index: int
         expert = env.unwrapped.expert_action()
         truth = env.unwrapped.truth()
         move = np.clip(dee[0], -1, 1)
-        if np.abs(move).max() < deadband:
+        if np.abs(move).max() < deadband:  # the daemon's deadband (src/controller.rs)
             move = np.zeros(3, np.float32)
         action = np.array([*move, float(grip[0].argmax()) - 1.0], np.float32)
         rec["policy"].append(action)
@@ -108,8 +108,9 @@ def main() -> None:
     p.add_argument("--trials", type=int, nargs="+", required=True,
                    help="trial indices of the split; one negative N: the first N trials")
     p.add_argument("--steps", type=int, default=200)
-    p.add_argument("--deadband", type=float, default=0.0,
-                   help="zero the move when no axis exceeds this many units")
+    p.add_argument("--deadband", type=float, default=None,
+                   help="send no move when no axis reaches this many units, as the daemon does "
+                        "[default: the model's own geeco.deadband, else 0]")
     p.add_argument("--out", help="save the per-step arrays of every trial here (.npz)")
     a = p.parse_args()
     import gymnasium
@@ -117,6 +118,8 @@ def main() -> None:
 
     sess = ort.InferenceSession(a.onnx, providers=["CPUExecutionProvider"])
     res = int(sess.get_inputs()[0].shape[-1])
+    if a.deadband is None:
+        a.deadband = float(sess.get_modelmeta().custom_metadata_map.get("geeco.deadband", 0.0))
     env = gymnasium.make(SCENARIO_IDS[a.scenario], res=res, max_steps=a.steps,
                          max_episode_steps=a.steps, terminate_on_success=False)
     saved = {}

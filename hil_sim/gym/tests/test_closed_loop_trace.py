@@ -59,3 +59,20 @@ def test_a_deadband_above_every_move_holds_the_arm(trace):
     assert np.all(held["policy"][:, :3] == 0.0)
     # The gripper command is the policy's all the same (the first step sees the same inputs).
     assert held["policy"][0, 3] == free["policy"][0, 3]
+
+
+def test_the_script_traces_with_the_models_own_deadband(tmp_path, trace, monkeypatch):
+    import shutil
+    import sys
+
+    sys.path.insert(0, str(ROOT / "models"))
+    from geeco_models.export import set_deadband
+
+    model = tmp_path / "held.onnx"
+    shutil.copyfile(MODEL, model)
+    set_deadband(str(model), 0.99)  # above any move the tiny model makes
+    out = tmp_path / "trace.npz"
+    monkeypatch.setattr(sys, "argv", ["closed_loop_trace.py", "--onnx", str(model), "--trials", "0",
+                                      "--steps", "3", "--out", str(out)])
+    trace.main()
+    assert np.all(np.load(out)["0_policy"][:, :3] == 0.0)
