@@ -324,6 +324,57 @@ fn parallel_shards_merge_into_one_report() {
     assert_nothing_left(&before);
 }
 
+/// `MODEL` with one more ONNX metadata entry, `key` = `value`. A protobuf parser merges a
+/// repeated field appended to a message, so the entry is added as field 14 of `ModelProto`
+/// (`metadata_props`, a `StringStringEntryProto`: key = 1, value = 2) at the end of the file.
+fn model_with_metadata(dir: &Path, key: &str, value: &str) -> PathBuf {
+    let field = |tag: u8, bytes: &[u8]| {
+        let mut f = vec![tag, u8::try_from(bytes.len()).expect("a short string")];
+        f.extend_from_slice(bytes);
+        f
+    };
+    let entry = [field(0x0a, key.as_bytes()), field(0x12, value.as_bytes())].concat();
+    let mut bytes = std::fs::read(workspace().join(MODEL)).unwrap();
+    bytes.extend(field(0x72, &entry));
+    let path = dir.join("model.onnx");
+    std::fs::write(&path, bytes).unwrap();
+    path
+}
+
+#[test]
+fn a_models_own_deadband_applies_unless_the_command_line_overrides_it() {
+    let _turn = TURNS.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iceoryx_files();
+    let dir = workdir("own_deadband");
+    let model = model_with_metadata(&dir, "geeco.deadband", "0.5");
+    let model = model.to_str().unwrap();
+    for (name, extra, want, source) in [
+        ("own", vec!["--model", model], 0.5, "the model's own"),
+        (
+            "overridden",
+            vec!["--model", model, "--deadband", "0"],
+            0.0,
+            "",
+        ),
+    ] {
+        let report = dir.join(format!("{name}.json"));
+        let out = eval_cmd(&report, 1, 3, &extra).output().unwrap();
+        let (stdout, stderr) = text(&out);
+        assert!(out.status.success(), "{name}: {stdout}\n{stderr}");
+        assert_eq!(read_report(&report)["deadband"], want, "{name}");
+        let log = std::fs::read_to_string(dir.join(format!("{name}.daemon.log"))).unwrap();
+        if source.is_empty() {
+            assert!(!log.contains("deadband ("), "{name}: {log}");
+        } else {
+            assert!(
+                log.contains(&format!("deadband ({source})")),
+                "{name}: {log}"
+            );
+        }
+    }
+    assert_nothing_left(&before);
+}
+
 /// Starts an eval of 3 trials, waits for trial 1 to finish, signals the daemon with `signal`,
 /// and returns the command's output (stdout, stderr, success) and its report.
 fn break_the_daemon(name: &str, signal: libc::c_int, extra: &[&str]) -> (String, bool, Value) {
