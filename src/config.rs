@@ -315,8 +315,11 @@ impl Config {
         if let Err(reason) = self.model.engine.check_available() {
             return Err(bad("model.engine", reason));
         }
-        // A deadband of a whole unit would hold every command the policy can send.
-        if let Some(d) = self.model.deadband.filter(|d| !(0.0..1.0).contains(d)) {
+        if let Some(d) = self
+            .model
+            .deadband
+            .filter(|d| !crate::controller::DEADBAND_RANGE.contains(d))
+        {
             return Err(bad(
                 "model.deadband",
                 format!("must be in [0, 1) command units (0 = off), got {d}"),

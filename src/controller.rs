@@ -255,6 +255,10 @@ impl Controller {
     }
 }
 
+/// The deadbands a config or a model may set, in command units: a whole unit would hold every
+/// move the policy can send.
+pub const DEADBAND_RANGE: core::ops::Range<f32> = 0.0..1.0;
+
 /// `dee`, or no move when none of its axes reaches `deadband` (the gripper command is left
 /// alone: a policy holding a grasp still sends "close").
 fn hold_small_move(dee: [f32; 3], deadband: f32) -> [f32; 3] {

@@ -369,7 +369,7 @@ impl Policy {
             Some(found) => found
                 .parse::<f32>()
                 .ok()
-                .filter(|d| (0.0..1.0).contains(d))
+                .filter(|d| crate::controller::DEADBAND_RANGE.contains(d))
                 .ok_or_else(|| ModelError::BadMetadata {
                     path: p.clone(),
                     key: "geeco.deadband",

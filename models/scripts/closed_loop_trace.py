@@ -22,17 +22,16 @@ import argparse
 import os
 import sys
 
+import geeco_gym
+import gymnasium
 import numpy as np
 import onnxruntime as ort
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from geeco_models import dynimg  # noqa: E402
 
-SCENARIO_IDS = {
-    "goal2cube2-push": "geeco/Goal2Cube2Push-v0",
-    "goal2cube2-pick": "geeco/Goal2Cube2Pick-v0",
-    "goal1cube1": "geeco/Goal1Cube1-v0",
-}
+# geeco_gym registers one environment per hil_sim scenario: {scenario name: gym id}.
+SCENARIO_IDS = {name: env for env, name in geeco_gym.ENV_IDS.items()}
 SUCCESS_RADIUS = 0.05
 
 
@@ -113,9 +112,6 @@ def main() -> None:
                         "[default: the model's own geeco.deadband, else 0]")
     p.add_argument("--out", help="save the per-step arrays of every trial here (.npz)")
     a = p.parse_args()
-    import gymnasium
-    import geeco_gym  # noqa: F401  (registers the ids)
-
     sess = ort.InferenceSession(a.onnx, providers=["CPUExecutionProvider"])
     res = int(sess.get_inputs()[0].shape[-1])
     if a.deadband is None:
