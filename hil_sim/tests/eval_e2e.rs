@@ -73,7 +73,9 @@ fn workdir(name: &str) -> PathBuf {
     dir
 }
 
-/// iceoryx2's files: shared memory and its node and service records.
+/// iceoryx2's files: shared memory and its node and service records. Their names are hashes,
+/// not the run's prefix, so the check sees every iceoryx2 process on the machine: another
+/// `hil_sim eval` or daemon started while these tests run shows up as "left behind".
 fn iceoryx_files() -> BTreeSet<PathBuf> {
     let mut found = BTreeSet::new();
     for dir in ["/dev/shm", "/tmp/iceoryx2/nodes", "/tmp/iceoryx2/services"] {
