@@ -128,37 +128,44 @@ def set_deadband(path: str, units: float) -> None:
 
 def export_onnx(net: GeecoNet, path: str, meta: dict, verify: bool = True, tol: float = 1e-5):
     """Export ``net`` to ``path`` with ``meta`` as metadata_props; returns max abs diff."""
-    import onnx
-    import onnx.version_converter
-
     net = net.eval().cpu()
-    step = StepModule(net).eval()
-    xs = random_inputs(net, seed=1)
-    names_in = [n for n, _ in input_spec(net)]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        prog = torch.onnx.export(step, tuple(xs), None, input_names=names_in,
-                                 output_names=list(OUTPUT_NAMES), opset_version=18, dynamo=True,
-                                 optimize=True, verbose=False)
-    model = prog.model_proto
-    model = onnx.version_converter.convert_version(model, OPSET)
-    model.producer_name = "geeco_models"
-    model.doc_string = (f"GEECO policy {meta.get('geeco.variant')} at {meta.get('geeco.res')} px, "
-                        "one control step per call, explicit LSTM state (docs/contracts.md §2)")
-    del model.metadata_props[:]
-    for kk, vv in meta.items():
-        p = model.metadata_props.add()
-        p.key, p.value = kk, str(vv)
-    onnx.checker.check_model(model, full_check=True)
-    _check_signature(model, net)
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    onnx.save(model, path)
+    doc = (f"GEECO policy {meta.get('geeco.variant')} at {meta.get('geeco.res')} px, "
+           "one control step per call, explicit LSTM state (docs/contracts.md §2)")
+    model = write_module(StepModule(net).eval(), random_inputs(net, seed=1),
+                         [n for n, _ in input_spec(net)], meta, path, doc,
+                         check=lambda m: _check_signature(m, net))
     if not verify:
         return None
     diff = max_diff_to_file(net, path)
     if diff > tol:
         raise RuntimeError(f"{path}: onnxruntime differs from PyTorch by {diff:.3g} > {tol}")
     return diff
+
+
+def write_module(step: nn.Module, xs, input_names, meta: dict, path: str, doc: str, check=None):
+    """Traces ``step`` on the example inputs ``xs`` and writes it to ``path`` at opset 17 with
+    ``meta`` as metadata_props, after onnx.checker and ``check(model)`` (if given) accept it."""
+    import onnx
+    import onnx.version_converter
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        prog = torch.onnx.export(step, tuple(xs), None, input_names=list(input_names),
+                                 output_names=list(OUTPUT_NAMES), opset_version=18, dynamo=True,
+                                 optimize=True, verbose=False)
+    model = onnx.version_converter.convert_version(prog.model_proto, OPSET)
+    model.producer_name = "geeco_models"
+    model.doc_string = doc
+    del model.metadata_props[:]
+    for kk, vv in meta.items():
+        p = model.metadata_props.add()
+        p.key, p.value = kk, str(vv)
+    onnx.checker.check_model(model, full_check=True)
+    if check is not None:
+        check(model)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    onnx.save(model, path)
+    return model
 
 
 def max_diff_to_file(net: GeecoNet, path: str) -> float:

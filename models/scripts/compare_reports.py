@@ -7,7 +7,9 @@ for trial; comparing them task by task says more than their two rates do. Per me
 tasks only A succeeds on, only B, and McNemar's test on those discordant pairs (chi-squared
 without continuity correction, and the exact two-sided binomial p, which holds for few pairs
 too). Reports of different tasks are refused: a paired test of unpaired trials means nothing.
-``--first N`` compares the first N trials of each (a 1000-trial report against a 200-trial one).
+Only trials both reports finished are paired, by trial number: an interrupted run's report holds
+the trial it was stopped in, marked ``aborted``, whose result is not an outcome. ``--first N``
+compares the first N such trials (a 1000-trial report against a 200-trial one).
 """
 
 from __future__ import annotations
@@ -51,11 +53,14 @@ def compare(a: dict, b: dict, first: int | None = None) -> dict:
     for key in ("scenario", "split", "seed", "steps"):
         if a.get(key) != b.get(key):
             raise ValueError(f"the reports differ in {key}: {a.get(key)!r} against {b.get(key)!r}")
-    ea, eb = a["episodes"], b["episodes"]
-    n = min(len(ea), len(eb)) if first is None else first
-    if n > len(ea) or n > len(eb) or n == 0:
-        raise ValueError(f"--first {n}: the reports hold {len(ea)} and {len(eb)} trials")
-    ea, eb = sorted(ea, key=lambda e: e["trial"])[:n], sorted(eb, key=lambda e: e["trial"])[:n]
+    done_a = {e["trial"]: e for e in a["episodes"] if not e.get("aborted")}
+    done_b = {e["trial"]: e for e in b["episodes"] if not e.get("aborted")}
+    trials = sorted(done_a.keys() & done_b.keys())
+    n = len(trials) if first is None else first
+    if n > len(trials) or n == 0:
+        raise ValueError(f"--first {n}: the reports hold {len(done_a)} and {len(done_b)} finished "
+                         f"trials, {len(trials)} of them in both")
+    ea, eb = [done_a[t] for t in trials[:n]], [done_b[t] for t in trials[:n]]
     for x, y in zip(ea, eb):
         if task_id(x) != task_id(y):
             raise ValueError(f"trial {x['trial']} is another task in each report "

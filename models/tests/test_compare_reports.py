@@ -45,3 +45,13 @@ def test_first_n_trials_and_unpaired_reports_are_refused(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text("{}")
     assert cr.main([str(bad), str(bad)]) == 2
+
+
+def test_only_trials_both_reports_finished_are_paired():
+    a, b = report([True] * 6), report([False] * 6)
+    b["episodes"][2]["aborted"] = True  # stopped in trial 2: its result is not an outcome
+    del b["episodes"][5]  # never run
+    r = cr.compare(a, b)
+    assert r["trials"] == 4 and r["metrics"]["push"]["only_a"] == 4
+    with pytest.raises(ValueError, match="6 and 4 finished trials, 4 of them in both"):
+        cr.compare(a, b, first=5)
