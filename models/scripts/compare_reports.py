@@ -1,6 +1,6 @@
 """Paired comparison of two closed-loop evaluations on the same tasks.
 
-    .venv/bin/python models/scripts/compare_reports.py A.json B.json [--first N] [--json OUT]
+    .venv/bin/python models/scripts/compare_reports.py A.json B.json [--first N] [--from-trial M] [--json OUT]
 
 Two ``hil_sim eval`` reports of the same scenario, split and seed hold the same tasks trial
 for trial; comparing them task by task says more than their two rates do. Per metric: the
@@ -9,7 +9,9 @@ without continuity correction, and the exact two-sided binomial p, which holds f
 too). Reports of different tasks are refused: a paired test of unpaired trials means nothing.
 Only trials both reports finished are paired, by trial number: an interrupted run's report holds
 the trial it was stopped in, marked ``aborted``, whose result is not an outcome. ``--first N``
-compares the first N such trials (a 1000-trial report against a 200-trial one).
+compares the first N such trials (a 1000-trial report against a 200-trial one); ``--from-trial M``
+leaves out trials numbered below M: the tasks a model was selected on, whose score is the best of
+its candidates' and so optimistic (a model chosen on the 200 validation tasks, compared on 1000).
 """
 
 from __future__ import annotations
@@ -48,14 +50,14 @@ def binomial_two_sided_p(k: int, n: int) -> float:
     return min(1.0, 2 * tail)
 
 
-def compare(a: dict, b: dict, first: int | None = None) -> dict:
+def compare(a: dict, b: dict, first: int | None = None, from_trial: int = 0) -> dict:
     """Per metric: successes of each, discordant counts and McNemar statistics."""
     for key in ("scenario", "split", "seed", "steps"):
         if a.get(key) != b.get(key):
             raise ValueError(f"the reports differ in {key}: {a.get(key)!r} against {b.get(key)!r}")
     done_a = {e["trial"]: e for e in a["episodes"] if not e.get("aborted")}
     done_b = {e["trial"]: e for e in b["episodes"] if not e.get("aborted")}
-    trials = sorted(done_a.keys() & done_b.keys())
+    trials = sorted(t for t in done_a.keys() & done_b.keys() if t >= from_trial)
     n = len(trials) if first is None else first
     if n > len(trials) or n == 0:
         raise ValueError(f"--first {n}: the reports hold {len(done_a)} and {len(done_b)} finished "
@@ -89,14 +91,17 @@ def main(argv=None) -> int:
     p.add_argument("a", help="first eval report (JSON)")
     p.add_argument("b", help="second eval report, same scenario, split and seed")
     p.add_argument("--first", type=int, help="compare only the first N trials of each")
+    p.add_argument("--from-trial", type=int, default=0, metavar="M",
+                   help="leave out trials numbered below M (the tasks a model was selected on)")
     p.add_argument("--json", help="also write the comparison here")
     args = p.parse_args(argv)
     try:
-        result = compare(load(args.a), load(args.b), args.first)
+        result = compare(load(args.a), load(args.b), args.first, args.from_trial)
     except ValueError as e:
         print(f"compare_reports: {e}", file=sys.stderr)
         return 2
-    print(f"{result['trials']} paired trials; A = {args.a}, B = {args.b}")
+    since = f" (trials from {args.from_trial})" if args.from_trial else ""
+    print(f"{result['trials']} paired trials{since}; A = {args.a}, B = {args.b}")
     print(f"{'metric':<8} {'A':>6} {'B':>6} {'only A':>7} {'only B':>7} {'chi2':>7} {'p exact':>9}")
     for m, r in result["metrics"].items():
         print(f"{m:<8} {r['a']:>6} {r['b']:>6} {r['only_a']:>7} {r['only_b']:>7} "

@@ -55,3 +55,11 @@ def test_only_trials_both_reports_finished_are_paired():
     assert r["trials"] == 4 and r["metrics"]["push"]["only_a"] == 4
     with pytest.raises(ValueError, match="6 and 4 finished trials, 4 of them in both"):
         cr.compare(a, b, first=5)
+
+
+def test_from_trial_leaves_out_the_tasks_a_model_was_selected_on():
+    a = report([True] * 4 + [False] * 6)
+    b = report([False] * 10)
+    r = cr.compare(a, b, from_trial=4)
+    assert r["trials"] == 6 and r["metrics"]["push"]["a"] == 0 and r["metrics"]["push"]["only_a"] == 0
+    assert cr.compare(a, b, first=2, from_trial=3)["metrics"]["push"]["only_a"] == 1  # trials 3, 4
