@@ -17,6 +17,7 @@ its candidates' and so optimistic (a model chosen on the 200 validation tasks, c
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
 import math
 import sys
@@ -27,10 +28,12 @@ RESULT_KEY = {"reach": "reach", "pick": "pick", "push": "goal", "place": "goal"}
 
 
 def load(path: str) -> dict:
+    """An eval report, plain or gzipped (``.json.gz``: how models/reports keeps long reports of
+    models that did not ship)."""
     try:
-        with open(path) as f:
+        with (gzip.open(path, "rt") if path.endswith(".gz") else open(path)) as f:
             report = json.load(f)
-    except (OSError, json.JSONDecodeError) as e:
+    except (OSError, EOFError, json.JSONDecodeError) as e:
         raise ValueError(f"{path}: not a readable eval report: {e}") from e
     if not isinstance(report.get("episodes"), list) or "metrics" not in report:
         raise ValueError(f"{path}: no 'episodes' list and 'metrics': not a hil_sim eval report")

@@ -1,5 +1,6 @@
 """models/scripts/compare_reports.py: task-by-task counts, McNemar's statistics, and the refusal
 of reports whose trials are not the same tasks."""
+import gzip
 import importlib.util
 import json
 import os
@@ -63,3 +64,14 @@ def test_from_trial_leaves_out_the_tasks_a_model_was_selected_on():
     r = cr.compare(a, b, from_trial=4)
     assert r["trials"] == 6 and r["metrics"]["push"]["a"] == 0 and r["metrics"]["push"]["only_a"] == 0
     assert cr.compare(a, b, first=2, from_trial=3)["metrics"]["push"]["only_a"] == 1  # trials 3, 4
+
+
+def test_a_gzipped_report_reads_as_the_plain_one(tmp_path):
+    plain, packed = tmp_path / "a.json", tmp_path / "a.json.gz"
+    plain.write_text(json.dumps(report([True, False])))
+    with gzip.open(packed, "wt") as f:
+        f.write(plain.read_text())
+    assert cr.load(str(packed)) == cr.load(str(plain))
+    (tmp_path / "bad.json.gz").write_bytes(b"not gzip")
+    with pytest.raises(ValueError, match="bad.json.gz: not a readable eval report"):
+        cr.load(str(tmp_path / "bad.json.gz"))
