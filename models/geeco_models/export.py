@@ -271,6 +271,19 @@ def load_checkpoint(path: str):
     return net.eval(), ck, path
 
 
+def checkpoint_metadata(net: GeecoNet, ck: dict) -> dict:
+    """The metadata of a checkpoint's export: its run's settings, the checkout's commit if the
+    run did not record one."""
+    from .train import git_commit
+
+    cfg = ck.get("config", {})
+    commit = cfg.get("commit", "unknown")
+    if commit == "unknown":
+        commit = git_commit()
+    return metadata(net.cfg.variant, net.cfg.res, net.cfg.k, cfg.get("lam", 0.0),
+                    cfg.get("dataset", "unknown"), ck.get("step", 0), commit, ck.get("ema", 0.0))
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m geeco_models.export", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -279,15 +292,8 @@ def main(argv=None):
     p.add_argument("--no-verify", action="store_true")
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
-    from .train import git_commit
-
     net, ck, path = load_checkpoint(a.ckpt)
-    cfg = ck.get("config", {})
-    commit = cfg.get("commit", "unknown")
-    if commit == "unknown":
-        commit = git_commit()
-    meta = metadata(net.cfg.variant, net.cfg.res, net.cfg.k, cfg.get("lam", 0.0),
-                    cfg.get("dataset", "unknown"), ck.get("step", 0), commit, ck.get("ema", 0.0))
+    meta = checkpoint_metadata(net, ck)
     diff = export_onnx(net, a.out, meta, verify=not a.no_verify)
     size = os.path.getsize(a.out)
     print(f"wrote {a.out} ({size / 1e6:.2f} MB) from {path} (step {ck.get('step')}); "

@@ -10,7 +10,7 @@ members' states side by side ([1, N x 128]), so the daemon, which reads the hidd
 it costs N networks per tick and N times the file size; what it buys is for the closed-loop
 selection to say. Members are exported ONNX files (rebuilt with ``export.load_onnx``) or
 checkpoints (``.pt``). The metadata is the first member's, with ``geeco.ensemble`` (N) and
-``geeco.dataset`` naming every member; ``train --init-from`` cannot start from such a file.
+``geeco.ensemble_of`` (the members' file names); ``train --init-from`` cannot start from such a file.
 """
 
 from __future__ import annotations
@@ -48,10 +48,7 @@ def load_member(path: str):
     if path.endswith(".onnx"):
         return export.load_onnx(path)
     net, ck, _ = export.load_checkpoint(path)
-    cfg = ck.get("config", {})
-    return net, export.metadata(net.cfg.variant, net.cfg.res, net.cfg.k, cfg.get("lam", 0.0),
-                                cfg.get("dataset", "unknown"), ck.get("step", 0),
-                                cfg.get("commit", "unknown"), ck.get("ema", 0.0))
+    return net, export.checkpoint_metadata(net, ck)
 
 
 def build(paths: list[str]):
@@ -67,7 +64,7 @@ def build(paths: list[str]):
     meta = dict(loaded[0][1])
     meta.pop("geeco.deadband", None)
     meta["geeco.ensemble"] = str(len(paths))
-    meta["geeco.dataset"] = " + ".join(os.path.basename(p) for p in paths)
+    meta["geeco.ensemble_of"] = " + ".join(os.path.basename(p) for p in paths)
     return EnsembleStep([n for n, _ in loaded]).eval(), [n for n, _ in loaded], meta
 
 

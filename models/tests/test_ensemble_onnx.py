@@ -35,7 +35,7 @@ def test_the_file_averages_the_members_commands_and_carries_each_members_state(t
     model = onnx.load(out)
     meta = {p.key: p.value for p in model.metadata_props}
     assert meta["geeco.ensemble"] == "2" and meta["geeco.deadband"] == "0.03"
-    assert meta["geeco.variant"] == "geeco-f" and meta["geeco.dataset"] == "a.pt + b.pt"
+    assert meta["geeco.variant"] == "geeco-f" and meta["geeco.ensemble_of"] == "a.pt + b.pt"
     h_in = next(i for i in model.graph.input if i.name == "h")
     assert [d.dim_value for d in h_in.type.tensor_type.shape.dim] == [1, 16]
 
