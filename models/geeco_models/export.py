@@ -198,12 +198,16 @@ def torch_step(net: GeecoNet, xs):
 
 
 def ort_step(path: str, net: GeecoNet, xs):
+    return ort_run(path, {n: x.numpy() for (n, _), x in zip(input_spec(net), xs)})
+
+
+def ort_run(path: str, feeds: dict):
+    """The contract outputs of the ONNX file at ``path`` on ``feeds``, onnxruntime on one thread."""
     import onnxruntime as ort
 
     so = ort.SessionOptions()
     so.intra_op_num_threads = 1
     sess = ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
-    feeds = {n: x.numpy() for (n, _), x in zip(input_spec(net), xs)}
     return sess.run(list(OUTPUT_NAMES), feeds)
 
 

@@ -70,18 +70,13 @@ def build(paths: list[str]):
 
 def write(step: EnsembleStep, nets, meta: dict, out: str) -> float:
     """Exports ``step`` to ``out``; returns its max abs difference to PyTorch (onnxruntime)."""
-    import onnxruntime as ort
-
     n = len(nets)
     spec = [(name, (1, s[1] * n) if name in ("h", "c") else s) for name, s in export.input_spec(nets[0])]
     g = torch.Generator().manual_seed(5)
     xs = [torch.rand(s, generator=g) - (0.5 if name in ("h", "c") else 0.0) for name, s in spec]
     export.write_module(step, xs, [nm for nm, _ in spec], meta, out,
                         f"ensemble of {n} GEECO policies, commands averaged (models/scripts/ensemble_onnx.py)")
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = 1
-    sess = ort.InferenceSession(out, so, providers=["CPUExecutionProvider"])
-    got = sess.run(list(export.OUTPUT_NAMES), {nm: x.numpy() for (nm, _), x in zip(spec, xs)})
+    got = export.ort_run(out, {nm: x.numpy() for (nm, _), x in zip(spec, xs)})
     with torch.no_grad():
         want = [o.numpy() for o in step(*xs)]
     return max(float(np.abs(a - b).max()) for a, b in zip(got, want))
