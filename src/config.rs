@@ -14,7 +14,8 @@ use serde::{Deserialize, Serialize};
 pub enum OverrunPolicy {
     /// Drop the late command; the robot keeps its last one (it counts the step as missing).
     Skip,
-    /// Publish the previous command again for this frame, flagged `HOLD`.
+    /// Publish the previous command again for this frame, flagged `HOLD`; after
+    /// `max_consecutive_holds` late ticks in a row, zero motion until a tick is on time.
     Hold,
     /// Publish a zero-motion command and latch the stop until the next task.
     SafeStop,
@@ -28,6 +29,10 @@ pub struct LoopConfig {
     /// Budget from a frame's capture to its command being published, ms; <= period.
     pub deadline_ms: f64,
     pub overrun: OverrunPolicy,
+    /// Late ticks in a row that `hold` repeats the previous command for; later ones publish
+    /// zero motion (flagged `SAFE_STOP | LATE`, not latched), since a command is a relative
+    /// move and repeating it while the loop keeps missing would drive the arm on and on.
+    pub max_consecutive_holds: u32,
     /// A frame older than this when it is received is stale: counted and not acted on, ms.
     pub max_frame_age_ms: f64,
     /// Sleep between checks for a new frame, us. Bounds the added latency.
@@ -55,6 +60,7 @@ impl Default for LoopConfig {
             period_ms: 40.0,
             deadline_ms: 30.0,
             overrun: OverrunPolicy::Hold,
+            max_consecutive_holds: 1,
             max_frame_age_ms: 40.0,
             poll_us: 100,
             spin_us: 0,
@@ -280,6 +286,13 @@ impl Config {
                     "must be in [0, loop.period_ms = {}], got {}",
                     l.period_ms, l.min_frame_interval_ms
                 ),
+            ));
+        }
+        // Each held tick repeats a relative move; more than a few in a row is a runaway.
+        if !(1..=10).contains(&l.max_consecutive_holds) {
+            return Err(bad(
+                "loop.max_consecutive_holds",
+                format!("must be in 1..=10, got {}", l.max_consecutive_holds),
             ));
         }
         if !(0..=99).contains(&self.rt.priority) {

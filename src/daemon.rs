@@ -60,6 +60,8 @@ pub struct Counters {
     pub infer_errors: u64,
     pub publish_errors: u64,
     pub held_commands: u64,
+    /// Late ticks under `hold` past `loop.max_consecutive_holds`, answered with zero motion.
+    pub hold_limit_stops: u64,
     pub skipped_commands: u64,
     pub safe_stops: u64,
     pub telemetry_dropped: u64,
@@ -147,6 +149,8 @@ pub struct Daemon {
     /// The last command published in this task: what `hold` repeats and `safe-stop` keeps the
     /// gripper of.
     last_sent: Option<PolicyOutput>,
+    /// Late ticks in a row under `hold` (reset by an on-time tick and a new task).
+    late_in_a_row: u32,
     last_heartbeat_ns: u64,
     warned_silence: bool,
     /// Page faults (minor, major) during ticks.
@@ -226,6 +230,7 @@ impl Daemon {
             state: controller_state::IDLE,
             last_frame: None,
             last_sent: None,
+            late_in_a_row: 0,
             last_heartbeat_ns: 0,
             warned_silence: false,
             tick_faults: (0, 0),
@@ -275,6 +280,7 @@ impl Daemon {
                     self.state = controller_state::RUNNING;
                     self.last_frame = None;
                     self.last_sent = None;
+                    self.late_in_a_row = 0;
                     self.warned_silence = false;
                     // The robot's command subscriber, connected before the first tick (the
                     // first connection maps its shared memory: a page fault, counted here).
@@ -398,7 +404,10 @@ impl Daemon {
                 // A failed step is an overrun of the worst kind: stop the arm for this frame.
                 (stop_output(previous), STOP_FLAGS)
             }
-            Ok(out) if timing.inferred_ns <= deadline => (out, 0),
+            Ok(out) if timing.inferred_ns <= deadline => {
+                self.late_in_a_row = 0;
+                (out, 0)
+            }
             Ok(_) => {
                 overrun = Some(self.cfg.control.overrun);
                 match self.cfg.control.overrun {
@@ -409,11 +418,18 @@ impl Daemon {
                         return;
                     }
                     OverrunPolicy::Hold => {
-                        self.counters.held_commands += 1;
-                        (
-                            previous.unwrap_or_else(|| stop_output(None)),
-                            cmd_flags::HOLD | cmd_flags::LATE,
-                        )
+                        self.late_in_a_row = self.late_in_a_row.saturating_add(1);
+                        let held = held_output(
+                            previous,
+                            self.late_in_a_row,
+                            self.cfg.control.max_consecutive_holds,
+                        );
+                        if held.1 & cmd_flags::HOLD != 0 {
+                            self.counters.held_commands += 1;
+                        } else {
+                            self.counters.hold_limit_stops += 1;
+                        }
+                        held
                     }
                     OverrunPolicy::SafeStop => {
                         self.counters.safe_stops += 1;
@@ -550,8 +566,8 @@ impl Daemon {
             self.complete_miss(miss, overrun, None);
         }
         if let (Some(frame), Some(_)) = (self.last_frame, self.ctl.episode()) {
-            let hold = stop_output(self.last_sent);
-            self.publish(&frame, &hold, cmd_flags::HOLD | cmd_flags::SAFE_STOP, 0);
+            let stop = stop_output(self.last_sent);
+            self.publish(&frame, &stop, STOP_FLAGS, 0);
         }
         self.state = controller_state::SHUTDOWN;
         self.heartbeat();
@@ -623,4 +639,55 @@ fn write_report(report: &LatencyReport) -> Result<(), DaemonError> {
         report.latency_ms.max
     );
     Ok(())
+}
+
+/// What the `late`-th late tick in a row publishes under the `hold` policy: the previous command
+/// (a stop if there was none) flagged `HOLD | LATE` up to `max_holds`, then zero motion flagged
+/// `SAFE_STOP | LATE`, not latched, so the next on-time tick moves the arm again.
+fn held_output(previous: Option<PolicyOutput>, late: u32, max_holds: u32) -> (PolicyOutput, u32) {
+    if late <= max_holds {
+        (
+            previous.unwrap_or_else(|| stop_output(None)),
+            cmd_flags::HOLD | cmd_flags::LATE,
+        )
+    } else {
+        (stop_output(previous), STOP_FLAGS | cmd_flags::LATE)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::msg::Gripper;
+
+    fn moving() -> PolicyOutput {
+        PolicyOutput {
+            dee: [0.5, -0.2, 0.1],
+            gripper: Gripper::Close,
+            grip_logits: [1.0, 0.0, -1.0],
+            aux_ee: [0.0; 3],
+            aux_obj: [0.0; 3],
+        }
+    }
+
+    #[test]
+    fn hold_repeats_the_move_only_up_to_its_limit() {
+        for late in 1..=2 {
+            let (out, flags) = held_output(Some(moving()), late, 2);
+            assert_eq!(out.dee, moving().dee, "late tick {late}");
+            assert_eq!(flags, cmd_flags::HOLD | cmd_flags::LATE);
+        }
+        // The third late tick in a row stops the arm but keeps the gripper closed on its cube.
+        let (out, flags) = held_output(Some(moving()), 3, 2);
+        assert_eq!(out.dee, [0.0; 3]);
+        assert_eq!(out.gripper, Gripper::Close);
+        assert_eq!(flags, cmd_flags::SAFE_STOP | cmd_flags::LATE);
+    }
+
+    #[test]
+    fn hold_with_nothing_sent_yet_is_a_stop() {
+        let (out, flags) = held_output(None, 1, 1);
+        assert_eq!(out.dee, [0.0; 3]);
+        assert_eq!(flags, cmd_flags::HOLD | cmd_flags::LATE);
+    }
 }

@@ -26,6 +26,14 @@ pub const MAX_RGB_BYTES: usize = MAX_RES * MAX_RES * 3;
 pub const N_JOINTS: usize = 7;
 /// Camera resolutions the system supports (square frames).
 pub const SUPPORTED_RES: [u16; 4] = [16, 64, 128, 256];
+// Every supported frame fits a message.
+const _: () = {
+    let mut i = 0;
+    while i < SUPPORTED_RES.len() {
+        assert!(SUPPORTED_RES[i] as usize <= MAX_RES);
+        i += 1;
+    }
+};
 
 /// Common first field of every message.
 #[repr(C)]

@@ -37,6 +37,10 @@ const BAD: &[(&str, &[&str])] = &[
         "bad_frame_age.toml",
         &["loop.max_frame_age_ms", "[1, 1000]"],
     ),
+    (
+        "bad_holds.toml",
+        &["loop.max_consecutive_holds", "1..=10", "got 0"],
+    ),
     ("bad_priority.toml", &["rt.priority", "1..=99", "120"]),
     (
         "bad_missing_model.toml",
@@ -63,6 +67,7 @@ fn minimal_file_gets_defaults() {
     assert_eq!(cfg.control.period_ms, 40.0);
     assert_eq!(cfg.control.deadline_ms, 30.0);
     assert_eq!(cfg.control.overrun, OverrunPolicy::Hold);
+    assert_eq!(cfg.control.max_consecutive_holds, 1);
     assert_eq!(cfg.ipc.prefix, "geeco");
 }
 

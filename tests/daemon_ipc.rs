@@ -272,11 +272,11 @@ fn daemon_answers_good_frames_and_rejects_bad_ones_across_processes() {
     }
     assert_eq!(MAGIC, u32::from_le_bytes(*b"GECO"));
 
-    // SIGTERM: the daemon finishes, sends a hold (zero motion) and writes its report.
+    // SIGTERM: the daemon finishes, sends a stop (zero motion) and writes its report.
     let report = daemon.terminate_and_read_report(&dir);
-    let hold = next_command(&ports, Duration::from_secs(20)).expect("no hold command on shutdown");
-    assert_eq!(hold.dee, [0.0; 3]);
-    assert_ne!(hold.flags & cmd_flags::HOLD, 0);
+    let stop = next_command(&ports, Duration::from_secs(20)).expect("no stop command on shutdown");
+    assert_eq!(stop.dee, [0.0; 3]);
+    assert_eq!(stop.flags, cmd_flags::SAFE_STOP);
     assert_eq!(report["ticks"], 13, "{report:#}");
     let rejected = &report["counters"]["rejected_frames"];
     for (name, _) in bad {
@@ -361,18 +361,27 @@ fn overrun_run(name: &str, policy: &str, frames: u32, wait: Duration) -> Overrun
 }
 
 #[test]
-fn overrun_hold_repeats_the_last_sent_command_flagged() {
+fn overrun_hold_repeats_the_last_sent_command_up_to_its_limit() {
     let run = overrun_run("hold", "hold", 4, Duration::from_secs(20));
     assert_eq!(run.cmds.len(), 4, "hold must answer every frame");
-    for c in &run.cmds {
-        assert_eq!(
-            c.flags & (cmd_flags::HOLD | cmd_flags::LATE),
-            cmd_flags::HOLD | cmd_flags::LATE,
-            "{c:?}"
-        );
-        // Nothing was ever sent on time, so what is held is the stop command.
-        assert_eq!(c.dee, [0.0; 3]);
-    }
+    // Nothing was ever sent on time, so every command is zero motion; the first late tick holds
+    // (`loop.max_consecutive_holds` = 1 by default), the later ones stop without latching.
+    assert!(run.cmds.iter().all(|c| c.dee == [0.0; 3]), "{:?}", run.cmds);
+    let flags: Vec<u32> = run.cmds.iter().map(|c| c.flags).collect();
+    let stop = cmd_flags::SAFE_STOP | cmd_flags::LATE;
+    assert_eq!(
+        flags,
+        [cmd_flags::HOLD | cmd_flags::LATE, stop, stop, stop],
+        "{:?}",
+        run.cmds
+    );
+    assert_eq!(run.report["counters"]["held_commands"], 1);
+    assert_eq!(run.report["counters"]["hold_limit_stops"], 3);
+    assert!(
+        !run.states.contains(&controller_state::STOPPED),
+        "the hold limit latched a stop: {:?}",
+        run.states
+    );
     // Each miss is itemised: the frame, its latency, and the tick's CPU time against its wall
     // time, so an operator can tell a stalled thread from slow work.
     let misses = &run.report["misses"];
@@ -773,7 +782,7 @@ fn a_non_finite_answer_is_replaced_by_a_stop_and_does_not_poison_the_state() {
         mut ports,
         bus: _bus,
     } = start_running_with("nan-answer", LOCKSTEP_LOOP, &model);
-    let mut send = |ports: &mut RobotPorts, step: u32, still: bool| {
+    let send = |ports: &mut RobotPorts, step: u32, still: bool| {
         let seq = ports
             .observations
             .publish_with(|o| {
