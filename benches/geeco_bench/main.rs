@@ -107,9 +107,10 @@ pub struct BenchArgs {
     /// tract engines to time, comma-separated, each as in the daemon config's
     /// `[model] engine`: `f32` (tract's own kernels, the default engine), `amx-bf16x3` (3x3
     /// convolutions on AMX tiles with split bf16 operands: near-f32 accuracy), `amx-bf16`
-    /// (plain bf16 operands: fastest, ~1 % command error). See docs/perf.md.
-    #[arg(long, default_value = "f32,amx-bf16x3")]
-    pub engine: String,
+    /// (plain bf16 operands: fastest, ~1 % command error). See docs/perf.md. [default: f32,
+    /// and amx-bf16x3 where the CPU has AMX]
+    #[arg(long)]
+    pub engine: Option<String>,
 }
 
 const AFTER_HELP: &str = "\
@@ -177,7 +178,10 @@ pub enum BenchError {
 
 /// Runs the benchmark described by `args` and prints its report.
 pub fn run(args: &BenchArgs) -> Result<Vec<BenchResult>, BenchError> {
-    let engines = engines(&args.engine)?;
+    let engines = match &args.engine {
+        Some(list) => engines(list)?,
+        None => default_engines(),
+    };
     if args.iters == 0 {
         return Err(BenchError::Options("--iters must be at least 1".into()));
     }
@@ -373,6 +377,16 @@ fn engines(list: &str) -> Result<Vec<Engine>, BenchError> {
         e.check_available().map_err(BenchError::Options)?;
     }
     Ok(engines)
+}
+
+/// `f32`, and `amx-bf16x3` where this CPU can run it (named engines are checked instead).
+fn default_engines() -> Vec<Engine> {
+    let mut engines = vec![Engine::F32];
+    match Engine::AmxBf16x3.check_available() {
+        Ok(()) => engines.push(Engine::AmxBf16x3),
+        Err(why) => log::info!("timing f32 only: {why}"),
+    }
+    engines
 }
 
 fn main() -> ExitCode {

@@ -17,14 +17,14 @@ use std::sync::{Mutex, MutexGuard, PoisonError};
 use mujoco_rs::prelude::*;
 use mujoco_rs::renderer::MjRenderer;
 
-use crate::geometry::MAX_RES;
 use crate::sim::{Sim, SimError};
 
 type Result<T, E = SimError> = std::result::Result<T, E>;
 
-/// Resolutions a frame can have (the controller's list, see `geeco::msg::SUPPORTED_RES`).
+/// Resolutions a frame can have (the controller's list, see `geeco::msg::SUPPORTED_RES`; all
+/// of them fit the wire format's `MAX_RES`).
 pub fn check_res(res: usize) -> Result<usize> {
-    if res <= MAX_RES && geeco::msg::SUPPORTED_RES.contains(&(res as u16)) {
+    if geeco::msg::SUPPORTED_RES.contains(&(res as u16)) {
         Ok(res)
     } else {
         Err(SimError::Resolution(res))

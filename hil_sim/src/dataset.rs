@@ -25,6 +25,9 @@ pub const EPISODE_DIR: &str = "episodes";
 /// Frames (control steps) per second of every recording: one frame per 40 ms control step
 /// (`control::CONTROL_DT`).
 pub const FPS: u32 = 25;
+/// The seed every shipped model's recordings were made with, so the default of `record`,
+/// `eval` and `collect`: a bare `eval` serves the held-out tasks the result tables report.
+pub const DATASET_SEED: u64 = 7;
 
 fn default_fps() -> u32 {
     FPS

@@ -90,5 +90,5 @@ pub const START_JITTER: f64 = 0.02;
 pub const CAMERA_POS: [f64; 3] = [3.19, 0.744, 1.40];
 pub const CAMERA_EULER: [f64; 3] = [0.0, 1.1, 1.57];
 pub const CAMERA_FOVY_DEG: f64 = 43.3;
-/// Largest frame we render; MuJoCo's offscreen buffer is sized to it.
-pub const MAX_RES: usize = 256;
+/// Largest frame we render (the wire format's largest); MuJoCo's offscreen buffer is sized to it.
+pub use geeco::msg::MAX_RES;

@@ -9,7 +9,7 @@ use clap::{Parser, Subcommand};
 use hil_sim::bench::{recorder_throughput, time_resolution, BENCH_RES};
 use hil_sim::camera::{check_res, Camera};
 use hil_sim::dagger::Collect;
-use hil_sim::dataset::verify;
+use hil_sim::dataset::{verify, DATASET_SEED};
 use hil_sim::episode::{run_expert, EVAL_STEPS, RECORD_STEPS};
 use hil_sim::error::Error;
 use hil_sim::eval::trials::SplitChoice;
@@ -21,7 +21,9 @@ use hil_sim::noise::ActionNoise;
 use hil_sim::output::{write_json, write_png};
 use hil_sim::recorder::{record, RecordConfig};
 use hil_sim::scenario::{parse_scenario, Backdrop, Scenario};
-use hil_sim::server::{random_specs, serve, Mode, ServeConfig};
+use hil_sim::server::{
+    random_specs, serve, Mode, ServeConfig, COMMAND_TIMEOUT_MS, HEARTBEAT_TIMEOUT_MS, STOP_AFTER_MS,
+};
 use hil_sim::sim::{Sim, SimError};
 
 type Result<T, E = Error> = std::result::Result<T, E>;
@@ -45,6 +47,7 @@ enum Command {
         /// Scenario: goal1cube1, goal2cube2-pick, goal2cube2-push, fg-clutter, bg-prisma, nut-on-cone, ball-in-cup.
         #[arg(long, value_parser = parse_scenario)]
         scenario: Scenario,
+        /// Episodes (random layouts and tasks).
         #[arg(long, default_value_t = 200)]
         episodes: u32,
         /// Episode k uses the layout seed derived from (seed, k).
@@ -59,15 +62,20 @@ enum Command {
     },
     /// Record expert demonstrations (docs/contracts.md §1); resumes an interrupted run in DIR.
     Record {
+        /// Scenario, as for `expert`.
         #[arg(long, value_parser = parse_scenario)]
         scenario: Scenario,
+        /// Episodes to keep (failed attempts are redrawn and not counted).
         #[arg(long)]
         episodes: u64,
         /// Frame size in pixels: 16, 64, 128 or 256.
         #[arg(long, default_value = "64", value_parser = parse_res)]
         res: usize,
-        #[arg(long, default_value_t = 0)]
+        /// Dataset seed: episode k's layout, task and split (train / val / test) come from
+        /// (seed, k); `eval --split S --seed N` serves split S of the dataset of seed N.
+        #[arg(long, default_value_t = DATASET_SEED)]
         seed: u64,
+        /// Commands per episode.
         #[arg(long, default_value_t = RECORD_STEPS)]
         steps: u32,
         /// Dataset folder (created if missing).
@@ -99,13 +107,19 @@ enum Command {
     },
     /// Check every episode of a dataset (meta.json entries, size, SHA-256, tensors, values);
     /// exits 1 if any is bad or the dataset lists none.
-    Verify { dir: PathBuf },
+    Verify {
+        /// Dataset folder (the one holding meta.json).
+        dir: PathBuf,
+    },
     /// Render one camera frame of a scenario to a PNG file.
     Snapshot {
+        /// Scenario, as for `expert`.
         #[arg(long, value_parser = parse_scenario)]
         scenario: Scenario,
+        /// Layout and task seed (as `expert`'s episode 0 of this seed).
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Frame size in pixels: 16, 64, 128 or 256.
         #[arg(long, default_value = "256", value_parser = parse_res)]
         res: usize,
         /// Let the expert run this many steps first.
@@ -114,6 +128,7 @@ enum Command {
         /// Another backdrop than the scenario's, as `record --backdrop`.
         #[arg(long, value_enum)]
         backdrop: Option<Backdrop>,
+        /// PNG file to write.
         #[arg(long)]
         out: PathBuf,
     },
@@ -130,30 +145,36 @@ enum Command {
     },
     /// Serve episodes to the controller over iceoryx2 (task, frames, commands, status).
     Serve {
+        /// Scenario, as for `expert`.
         #[arg(long, value_parser = parse_scenario)]
         scenario: Scenario,
         /// realtime: wall-clock 25 Hz; lockstep: wait for each command.
         #[arg(long, value_enum, default_value_t = Mode::Lockstep)]
         mode: Mode,
+        /// Frame size in pixels; the controller must run a model of this size.
         #[arg(long, default_value = "64", value_parser = parse_res)]
         res: usize,
+        /// Random layouts and tasks drawn from (seed, k) for episode k, as `expert` draws
+        /// them; not a dataset split (`eval --split` serves those).
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Episodes to serve, one after the other.
         #[arg(long, default_value_t = 1)]
         episodes: u32,
+        /// Commands per episode.
         #[arg(long, default_value_t = EVAL_STEPS)]
         steps: u32,
         /// Service-name prefix; controller and robot must use the same (`geeco run --prefix`).
         #[arg(long, visible_alias = "instance", default_value = "geeco")]
         prefix: String,
         /// realtime: stop the arm after this many ms without a valid command.
-        #[arg(long, default_value_t = 200)]
+        #[arg(long, default_value_t = STOP_AFTER_MS)]
         stop_after_ms: u64,
         /// lockstep: give up an episode after this many ms without a valid command.
-        #[arg(long, default_value_t = 10_000)]
+        #[arg(long, default_value_t = COMMAND_TIMEOUT_MS)]
         command_timeout_ms: u64,
         /// Give up waiting when the controller's heartbeat stops for this many ms.
-        #[arg(long, default_value_t = 3_000)]
+        #[arg(long, default_value_t = HEARTBEAT_TIMEOUT_MS)]
         heartbeat_timeout_ms: u64,
         /// Also write the per-episode results and rates as JSON.
         #[arg(long)]
@@ -178,6 +199,7 @@ enum Command {
         /// different one is refused).
         #[arg(long, default_value = "64", value_parser = parse_res)]
         res: usize,
+        /// Scenario of the expert dataset.
         #[arg(long, value_parser = parse_scenario)]
         scenario: Scenario,
         /// Episodes: N training layouts of the dataset, from the --first-th on.
@@ -188,7 +210,7 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         first: u32,
         /// The expert dataset's seed (`hil_sim record --seed`): its training layouts are used.
-        #[arg(long, default_value_t = 7)]
+        #[arg(long, default_value_t = DATASET_SEED)]
         seed: u64,
         /// Probability per step that the expert's command is executed instead of the policy's.
         #[arg(long)]
@@ -443,9 +465,9 @@ fn run(cli: Cli) -> Result<bool> {
                 config,
                 geeco,
                 deadband: None,
-                stop_after_ms: 200,
-                command_timeout_ms: 10_000,
-                heartbeat_timeout_ms: 3_000,
+                stop_after_ms: STOP_AFTER_MS,
+                command_timeout_ms: COMMAND_TIMEOUT_MS,
+                heartbeat_timeout_ms: HEARTBEAT_TIMEOUT_MS,
                 shard: None,
                 collect: Some((Collect { out, beta, first }, res)),
             };

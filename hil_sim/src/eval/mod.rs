@@ -18,10 +18,11 @@ pub mod video;
 
 use std::path::PathBuf;
 
+use crate::dataset::DATASET_SEED;
 use crate::episode::EVAL_STEPS;
 use crate::scenario::{parse_scenario, Scenario};
-use crate::server::Mode;
 use crate::server::ServeError;
+use crate::server::{Mode, COMMAND_TIMEOUT_MS, HEARTBEAT_TIMEOUT_MS, STOP_AFTER_MS};
 use crate::sim::SimError;
 use report::EvalReport;
 use trials::{parse_shard, Shard, SplitChoice};
@@ -51,7 +52,7 @@ pub struct EvalArgs {
     #[arg(long, value_enum, default_value_t = SplitChoice::Test)]
     pub split: SplitChoice,
     /// The dataset's seed (`hil_sim record --seed`), or the random draw's with `--split any`.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = DATASET_SEED)]
     pub seed: u64,
     /// Commands per trial (200 as in the paper; fewer for quick checks).
     #[arg(long, default_value_t = EVAL_STEPS)]
@@ -85,13 +86,13 @@ pub struct EvalArgs {
     #[arg(long)]
     pub deadband: Option<f32>,
     /// realtime: stop the arm after this many ms without a valid command.
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = STOP_AFTER_MS)]
     pub stop_after_ms: u64,
     /// lockstep: a step waiting this many ms for its command ends the run (the daemon hangs).
-    #[arg(long, default_value_t = 10_000)]
+    #[arg(long, default_value_t = COMMAND_TIMEOUT_MS)]
     pub command_timeout_ms: u64,
     /// A daemon heartbeat silence this long ends the run (the daemon beats every 200 ms).
-    #[arg(long, default_value_t = 3_000)]
+    #[arg(long, default_value_t = HEARTBEAT_TIMEOUT_MS)]
     pub heartbeat_timeout_ms: u64,
     /// Internal: run only shard I of J (1-based) of the trials, as `--jobs` does.
     #[arg(long, hide = true, value_parser = parse_shard)]

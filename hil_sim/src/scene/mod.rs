@@ -18,19 +18,15 @@ pub use objects::parking_xy;
 pub use world::PRISMA_STRIPES;
 
 use crate::geometry::MAX_RES;
-use crate::scenario::{kit, Kit, Scenario};
+use crate::scenario::{Kit, Scenario};
 
 /// Formats a vector as MJCF's space-separated list.
 pub(crate) fn v3(v: [f64; 3]) -> String {
     format!("{} {} {}", v[0], v[1], v[2])
 }
 
-/// The complete MJCF document of a scenario.
-pub fn mjcf(scenario: Scenario) -> String {
-    mjcf_with(scenario, &kit(scenario))
-}
-
-/// The MJCF document of a scenario with another kit (a recording's backdrop).
+/// The MJCF document of a scenario with a kit (its own, `kit(scenario)`, or a recording's
+/// backdrop).
 pub fn mjcf_with(scenario: Scenario, kit: &Kit) -> String {
     format!(
         r#"<mujoco model="geeco-{name}">
@@ -85,7 +81,7 @@ mod tests {
     #[test]
     fn every_scenario_compiles() {
         for s in Scenario::ALL {
-            let xml = mjcf(s);
+            let xml = mjcf_with(s, &crate::scenario::kit(s));
             if let Err(e) = mujoco_rs::prelude::MjModel::from_xml_string(&xml) {
                 panic!("{s}: {e:?}\n{xml}");
             }

@@ -57,6 +57,13 @@ pub enum Mode {
     Lockstep,
 }
 
+/// Default of `ServeConfig::stop_after`, ms (the flag of `serve` and `eval`; `collect` uses it).
+pub const STOP_AFTER_MS: u64 = 200;
+/// Default of `ServeConfig::command_timeout`, ms.
+pub const COMMAND_TIMEOUT_MS: u64 = 10_000;
+/// Default of `ServeConfig::heartbeat_timeout`, ms: 15 of the daemon's 200 ms heartbeats.
+pub const HEARTBEAT_TIMEOUT_MS: u64 = 3_000;
+
 #[derive(Debug, Clone)]
 pub struct ServeConfig {
     pub scenario: Scenario,
