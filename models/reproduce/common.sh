@@ -4,9 +4,10 @@
 # continues a run from its last.pt (or starts it), and a selection or evaluation whose output
 # exists is skipped. So a reproduction that is stopped (a session's end, Ctrl-C) goes on where
 # it stopped when its script is started again. Data goes to data/, runs to runs/reproduce/,
-# nothing in models/ is overwritten. Run names are the shipped chain's (so that the cards,
-# RESULTS.md and CHANGELOG.md name the same runs), not the step numbers of a script;
-# runs/reproduce/baseN-MODEL.onnx is the model the Nth selection of a chain chose.
+# nothing in models/ is overwritten. Run names are the script's own (f-pick-64-lowlr, ...: one
+# per stage of the chain, in order); the cards and RESULTS.md name the runs of the chain as it
+# was first run (runs/lam1-pick-64-lowlr, ...). runs/reproduce/baseN-MODEL.onnx is the model
+# the Nth selection of a chain chose.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$ROOT"
