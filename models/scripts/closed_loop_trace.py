@@ -5,7 +5,7 @@
         [--deadband U] [--out runs/trace.npz]      # --trials -200: the first 200 trials
 
 Runs the ONNX in onnxruntime in ``geeco_gym`` (hil_sim's own episodes, physics and metrics),
-with the runtime's inputs (the K = 4 frame buffer left-padded at the start, its dynamic image,
+with the runtime's inputs (the model's K-frame buffer left-padded at the start, its dynamic image,
 the current-against-target dynamic image, the LSTM state carried from zero, the model's
 deadband), and at every step also asks the relabelling expert what it would command in the
 state the policy reached. It prints, per trial, the outcome and where the policy's path parts
@@ -45,6 +45,7 @@ def run_trial(sess: ort.InferenceSession, env, split: str, seed: int, index: int
     if set(names) != {"obs", "dyn", "diff", "joints", "h", "c"}:
         sys.exit(f"inputs {names}: this diagnostic feeds GEECO-F models only")
     hidden = sess.get_inputs()[names.index("h")].shape[1]
+    k = int(sess.get_modelmeta().custom_metadata_map["geeco.k"])  # the frame buffer's length
     obs, _ = env.reset(options={"split": split, "dataset_seed": seed, "index": index})
     target = unit_chw(obs["goal_image"])
     frames: list[np.ndarray] = []
@@ -53,7 +54,7 @@ def run_trial(sess: ort.InferenceSession, env, split: str, seed: int, index: int
     rec = {k: [] for k in ("policy", "expert", "ee", "obj", "goal")}
     for _ in range(steps):
         cur = unit_chw(obs["image"])
-        frames = frames[1:] + [cur] if frames else [cur] * 4
+        frames = frames[1:] + [cur] if frames else [cur] * k
         feed = {
             "obs": cur[None],
             "dyn": dynimg.dynamic_image_np(np.stack(frames))[None],
