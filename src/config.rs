@@ -14,8 +14,9 @@ use serde::{Deserialize, Serialize};
 pub enum OverrunPolicy {
     /// Drop the late command; the robot keeps its last one (it counts the step as missing).
     Skip,
-    /// Publish the previous command again for this frame, flagged `HOLD`; after
-    /// `max_consecutive_holds` late ticks in a row, zero motion until a tick is on time.
+    /// Publish the previous command again for this frame, flagged `HOLD`, if it is at most two
+    /// periods old; after `max_consecutive_holds` late ticks in a row, or with no such command,
+    /// zero motion until a tick is on time.
     Hold,
     /// Publish a zero-motion command and latch the stop until the next task.
     SafeStop,

@@ -59,9 +59,12 @@ pub struct Counters {
     pub lost_frames: u64,
     pub infer_errors: u64,
     pub publish_errors: u64,
+    /// Failed receives on the frame, task and episode-status ports (a broken connection).
+    pub receive_errors: u64,
     pub held_commands: u64,
-    /// Late ticks under `hold` past `loop.max_consecutive_holds`, answered with zero motion.
-    pub hold_limit_stops: u64,
+    /// Late ticks under `hold` answered with zero motion: past `loop.max_consecutive_holds`,
+    /// or with no command of the last two periods to repeat.
+    pub hold_stops: u64,
     pub skipped_commands: u64,
     pub safe_stops: u64,
     pub telemetry_dropped: u64,
@@ -149,6 +152,8 @@ pub struct Daemon {
     /// The last command published in this task: what `hold` repeats and `safe-stop` keeps the
     /// gripper of.
     last_sent: Option<PolicyOutput>,
+    /// When `last_sent` was published (`mono_ns`).
+    last_sent_ns: u64,
     /// Late ticks in a row under `hold` (reset by an on-time tick and a new task).
     late_in_a_row: u32,
     last_heartbeat_ns: u64,
@@ -230,6 +235,7 @@ impl Daemon {
             state: controller_state::IDLE,
             last_frame: None,
             last_sent: None,
+            last_sent_ns: 0,
             late_in_a_row: 0,
             last_heartbeat_ns: 0,
             warned_silence: false,
@@ -421,13 +427,17 @@ impl Daemon {
                         self.late_in_a_row = self.late_in_a_row.saturating_add(1);
                         let held = held_output(
                             previous,
+                            timing.inferred_ns.saturating_sub(self.last_sent_ns),
                             self.late_in_a_row,
-                            self.cfg.control.max_consecutive_holds,
+                            HoldLimits {
+                                max_holds: self.cfg.control.max_consecutive_holds,
+                                max_age_ns: 2 * self.cfg.period_ns(),
+                            },
                         );
                         if held.1 & cmd_flags::HOLD != 0 {
                             self.counters.held_commands += 1;
                         } else {
-                            self.counters.hold_limit_stops += 1;
+                            self.counters.hold_stops += 1;
                         }
                         held
                     }
@@ -510,7 +520,10 @@ impl Daemon {
             .commands
             .publish_with(|c| encode(c, frame, out, flags, compute_ns))
         {
-            Ok(_) => self.last_sent = Some(*out),
+            Ok(_) => {
+                self.last_sent = Some(*out);
+                self.last_sent_ns = mono_ns();
+            }
             Err(error) => {
                 self.counters.publish_errors += 1;
                 self.telemetry.push(Event::PublishFailed { error });
@@ -592,6 +605,10 @@ impl Daemon {
         self.counters.rejected_frames = self.rejected.to_map();
         self.counters.lost_frames = self.ctl.frame_gaps();
         self.counters.telemetry_dropped = self.telemetry.dropped();
+        let ports = &self.ports;
+        self.counters.receive_errors = ports.observations.receive_errors()
+            + ports.tasks.receive_errors()
+            + ports.episode_status.receive_errors();
         let s = &self.stats;
         LatencyReport {
             model: self.ctl.policy().meta().clone(),
@@ -641,17 +658,31 @@ fn write_report(report: &LatencyReport) -> Result<(), DaemonError> {
     Ok(())
 }
 
-/// What the `late`-th late tick in a row publishes under the `hold` policy: the previous command
-/// (a stop if there was none) flagged `HOLD | LATE` up to `max_holds`, then zero motion flagged
-/// `SAFE_STOP | LATE`, not latched, so the next on-time tick moves the arm again.
-fn held_output(previous: Option<PolicyOutput>, late: u32, max_holds: u32) -> (PolicyOutput, u32) {
-    if late <= max_holds {
-        (
-            previous.unwrap_or_else(|| stop_output(None)),
-            cmd_flags::HOLD | cmd_flags::LATE,
-        )
-    } else {
-        (stop_output(previous), STOP_FLAGS | cmd_flags::LATE)
+/// How far `hold` may repeat a command.
+#[derive(Debug, Clone, Copy)]
+struct HoldLimits {
+    /// Late ticks in a row (`loop.max_consecutive_holds`).
+    max_holds: u32,
+    /// Age of the command repeated: two periods, so only the answer to the frame just before is
+    /// held, never a move from before a run of stale or missing frames the robot has stopped on.
+    max_age_ns: u64,
+}
+
+/// What the `late`-th late tick in a row publishes under the `hold` policy, given the last
+/// command sent and its age: that command flagged `HOLD | LATE` within `limits`, else zero
+/// motion (gripper kept) flagged `SAFE_STOP | LATE`, not latched, so the next on-time tick
+/// moves the arm again.
+fn held_output(
+    previous: Option<PolicyOutput>,
+    age_ns: u64,
+    late: u32,
+    limits: HoldLimits,
+) -> (PolicyOutput, u32) {
+    match previous {
+        Some(out) if late <= limits.max_holds && age_ns <= limits.max_age_ns => {
+            (out, cmd_flags::HOLD | cmd_flags::LATE)
+        }
+        _ => (stop_output(previous), STOP_FLAGS | cmd_flags::LATE),
     }
 }
 
@@ -670,15 +701,30 @@ mod tests {
         }
     }
 
+    const LIMITS: HoldLimits = HoldLimits {
+        max_holds: 2,
+        max_age_ns: 80_000_000,
+    };
+
     #[test]
     fn hold_repeats_the_move_only_up_to_its_limit() {
         for late in 1..=2 {
-            let (out, flags) = held_output(Some(moving()), late, 2);
+            let (out, flags) = held_output(Some(moving()), 70_000_000, late, LIMITS);
             assert_eq!(out.dee, moving().dee, "late tick {late}");
             assert_eq!(flags, cmd_flags::HOLD | cmd_flags::LATE);
         }
         // The third late tick in a row stops the arm but keeps the gripper closed on its cube.
-        let (out, flags) = held_output(Some(moving()), 3, 2);
+        let (out, flags) = held_output(Some(moving()), 70_000_000, 3, LIMITS);
+        assert_eq!(out.dee, [0.0; 3]);
+        assert_eq!(out.gripper, Gripper::Close);
+        assert_eq!(flags, cmd_flags::SAFE_STOP | cmd_flags::LATE);
+    }
+
+    #[test]
+    fn hold_never_repeats_an_old_move() {
+        // The last command went out 2 s ago (stale frames since, the robot stopped the arm):
+        // the first late tick after them must not send that move again.
+        let (out, flags) = held_output(Some(moving()), 2_000_000_000, 1, LIMITS);
         assert_eq!(out.dee, [0.0; 3]);
         assert_eq!(out.gripper, Gripper::Close);
         assert_eq!(flags, cmd_flags::SAFE_STOP | cmd_flags::LATE);
@@ -686,8 +732,8 @@ mod tests {
 
     #[test]
     fn hold_with_nothing_sent_yet_is_a_stop() {
-        let (out, flags) = held_output(None, 1, 1);
+        let (out, flags) = held_output(None, 0, 1, LIMITS);
         assert_eq!(out.dee, [0.0; 3]);
-        assert_eq!(flags, cmd_flags::HOLD | cmd_flags::LATE);
+        assert_eq!(flags, cmd_flags::SAFE_STOP | cmd_flags::LATE);
     }
 }

@@ -8,6 +8,7 @@
 //!
 //! Setup (`Bus::new`, `*_ports`) allocates; `publish_with` and `receive` do not.
 
+use core::cell::Cell;
 use core::time::Duration;
 
 use iceoryx2::port::publisher::Publisher as RawPublisher;
@@ -209,12 +210,27 @@ impl<T: Message> Publisher<T> {
 /// A subscriber that hands out zero-copy samples.
 pub struct Subscriber<T: Message> {
     port: RawSubscriber<ipc::Service, T, ()>,
+    /// Failed receives (a broken connection), counted for the report.
+    errors: Cell<u64>,
 }
 
 impl<T: Message> Subscriber<T> {
-    /// The oldest queued sample, if any. Never blocks. A broken connection reads as "nothing".
+    /// The oldest queued sample, if any. Never blocks. A failed receive (a broken connection)
+    /// reads as "nothing" and is counted ([`Self::receive_errors`]): the loop's own checks
+    /// (stale frames, the robot's silence) decide what the gap means.
     pub fn receive(&self) -> Option<Sample<ipc::Service, T, ()>> {
-        self.port.receive().ok().flatten()
+        match self.port.receive() {
+            Ok(sample) => sample,
+            Err(_) => {
+                self.errors.set(self.errors.get() + 1);
+                None
+            }
+        }
+    }
+
+    /// Receives that failed so far.
+    pub fn receive_errors(&self) -> u64 {
+        self.errors.get()
     }
 }
 
@@ -354,6 +370,9 @@ impl Bus {
                 name: name.into(),
                 reason: format!("{e:?}"),
             })?;
-        Ok(Subscriber { port })
+        Ok(Subscriber {
+            port,
+            errors: Cell::new(0),
+        })
     }
 }

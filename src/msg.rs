@@ -632,7 +632,8 @@ impl SeqTracker {
             Some(last) if seq == last => Err(Rejection::RepeatedSeq { seq }),
             Some(last) if seq < last => Err(Rejection::OutOfOrderSeq { seq, last }),
             Some(last) => {
-                self.gaps += seq - last - 1;
+                // Saturating: one corrupt, huge number must not wrap the count.
+                self.gaps = self.gaps.saturating_add(seq - last - 1);
                 self.last = Some(seq);
                 Ok(())
             }

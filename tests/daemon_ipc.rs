@@ -361,25 +361,21 @@ fn overrun_run(name: &str, policy: &str, frames: u32, wait: Duration) -> Overrun
 }
 
 #[test]
-fn overrun_hold_repeats_the_last_sent_command_up_to_its_limit() {
+fn overrun_hold_with_nothing_to_repeat_stops_without_latching() {
     let run = overrun_run("hold", "hold", 4, Duration::from_secs(20));
     assert_eq!(run.cmds.len(), 4, "hold must answer every frame");
-    // Nothing was ever sent on time, so every command is zero motion; the first late tick holds
-    // (`loop.max_consecutive_holds` = 1 by default), the later ones stop without latching.
-    assert!(run.cmds.iter().all(|c| c.dee == [0.0; 3]), "{:?}", run.cmds);
-    let flags: Vec<u32> = run.cmds.iter().map(|c| c.flags).collect();
-    let stop = cmd_flags::SAFE_STOP | cmd_flags::LATE;
-    assert_eq!(
-        flags,
-        [cmd_flags::HOLD | cmd_flags::LATE, stop, stop, stop],
-        "{:?}",
-        run.cmds
-    );
-    assert_eq!(run.report["counters"]["held_commands"], 1);
-    assert_eq!(run.report["counters"]["hold_limit_stops"], 3);
+    // Nothing was ever sent on time, so there is no move to repeat: every late tick answers
+    // zero motion, flagged as a stop, and the stop is not latched (what `hold` repeats when
+    // there is something is unit-tested in src/daemon.rs).
+    for c in &run.cmds {
+        assert_eq!(c.dee, [0.0; 3], "{c:?}");
+        assert_eq!(c.flags, cmd_flags::SAFE_STOP | cmd_flags::LATE, "{c:?}");
+    }
+    assert_eq!(run.report["counters"]["held_commands"], 0);
+    assert_eq!(run.report["counters"]["hold_stops"], 4);
     assert!(
         !run.states.contains(&controller_state::STOPPED),
-        "the hold limit latched a stop: {:?}",
+        "hold latched a stop: {:?}",
         run.states
     );
     // Each miss is itemised: the frame, its latency, and the tick's CPU time against its wall

@@ -167,7 +167,7 @@ enum Command {
         /// Service-name prefix; controller and robot must use the same (`geeco run --prefix`).
         #[arg(long, visible_alias = "instance", default_value = "geeco")]
         prefix: String,
-        /// realtime: stop the arm after this many ms without a valid command.
+        /// realtime: stop the arm once the frame the last valid command answered is this many ms old.
         #[arg(long, default_value_t = STOP_AFTER_MS)]
         stop_after_ms: u64,
         /// lockstep: give up an episode after this many ms without a valid command.

@@ -211,6 +211,35 @@ fn realtime_counts_missing_commands_and_stops_the_arm() {
     assert_eq!(seen.frames, 25);
 }
 
+/// A stalled controller's late answer to an old frame must not start a stopped arm again: the
+/// robot holds a command only until the frame it answers is `stop_after` old.
+#[test]
+fn realtime_a_late_answer_to_an_old_frame_does_not_restart_the_arm() {
+    let instance = format!("hil_sim_test_late_old_{}", std::process::id());
+    let mut kept = None;
+    let (summary, _) = run(config(&instance, Mode::Realtime, 25), |step, ports, cmd| {
+        if step < 5 {
+            send(ports, cmd);
+            kept = Some(cmd);
+        }
+        // Eleven frames later, the answer to frame 5 arrives (a controller that stalled).
+        if step == 15 {
+            send(ports, kept.expect("frames 0-4 answered"));
+        }
+    });
+    let e = &summary.episodes[0];
+    assert_eq!(e.steps_done, 25);
+    assert!(e.late >= 1, "{e:?}");
+    // Frame 5 (step 4) is 100 ms (`stop_after`) old by step 6's deadline, so the robot holds
+    // its answer on step 5 alone and stops for every later missing step, the late one included.
+    // Before, the late answer restarted the hold there (measured: 3-4 held steps, against 1).
+    let held = e.missing - e.stopped_steps;
+    assert!(
+        held <= 2,
+        "the late answer moved the arm again: {held} held steps, {e:?}"
+    );
+}
+
 /// A run that ends on an error mid-episode (here the controller falls silent after five
 /// commands) still reports that episode, aborted with the steps it ran, and tells the
 /// controller it was aborted; the JSON report says the run is not complete and why.

@@ -85,7 +85,7 @@ pub struct EvalArgs {
     /// move. The report records the value the daemon ran with.
     #[arg(long)]
     pub deadband: Option<f32>,
-    /// realtime: stop the arm after this many ms without a valid command.
+    /// realtime: stop the arm once the frame the last valid command answered is this many ms old.
     #[arg(long, default_value_t = STOP_AFTER_MS)]
     pub stop_after_ms: u64,
     /// lockstep: a step waiting this many ms for its command ends the run (the daemon hangs).

@@ -13,7 +13,9 @@
 //! - `realtime`: one step every 40 ms of wall-clock time, each frame published on its tick. A
 //!   step whose command has not arrived by its deadline counts as missing; the robot holds the
 //!   last command, and stops the arm (zero motion, gripper command kept so a held object is not
-//!   dropped) once no valid command has arrived for `stop_after`. A command answering an earlier frame counts as late.
+//!   dropped) once the frame that the last valid command answered is `stop_after` old. A
+//!   command answering an earlier frame counts as late; it is held, timed from its frame, so a
+//!   stalled controller's late answer cannot start the arm again.
 //!
 //! The controller is watched the whole time: its heartbeat must keep coming (a silence longer
 //! than `heartbeat_timeout` or a heartbeat saying it shut down ends the run; the timeouts on
@@ -74,7 +76,7 @@ pub struct ServeConfig {
     pub steps: u32,
     /// Service-name prefix ([`ServiceNames::new`]).
     pub prefix: String,
-    /// realtime: stop the arm after this long without a valid command.
+    /// realtime: stop the arm once the frame that the last valid command answered is this old.
     pub stop_after: Duration,
     /// lockstep: abort the episode after this long without a valid command; both modes: how
     /// long to wait for the controller to acknowledge a task.
@@ -652,8 +654,10 @@ impl Server {
                             current = Some((a, cmd));
                             break 'wait;
                         }
-                        // A late command still tells what the controller wants now: hold it.
-                        Verdict::Late(a) => last = Some((a, mono_ns())),
+                        // A late command still tells what the controller wants now: hold it,
+                        // timed from the frame it answers (stamped here), so an answer to an old
+                        // frame cannot restart the arm after a stall.
+                        Verdict::Late(a) => last = Some((a, cmd.obs_capture_ns.min(mono_ns()))),
                         Verdict::Rejected(_) => {}
                     }
                 }
@@ -676,7 +680,7 @@ impl Server {
             });
             let action = match current {
                 Some((a, _)) => {
-                    last = Some((a, mono_ns()));
+                    last = Some((a, capture));
                     a
                 }
                 None => {
@@ -686,7 +690,11 @@ impl Server {
                         break;
                     }
                     match last {
-                        Some((a, at)) if mono_ns() - at < cfg.stop_after.as_nanos() as u64 => a,
+                        Some((a, at))
+                            if mono_ns().saturating_sub(at) < cfg.stop_after.as_nanos() as u64 =>
+                        {
+                            a
+                        }
                         Some((a, _)) => {
                             p.stopped_steps += 1;
                             Action::new([0.0; 3], a.grip)
