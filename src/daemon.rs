@@ -701,6 +701,13 @@ mod tests {
         }
     }
 
+    /// Zero motion with the gripper kept closed, flagged as an unlatched late stop.
+    fn assert_stop_keeping_the_grip((out, flags): (PolicyOutput, u32)) {
+        assert_eq!(out.dee, [0.0; 3]);
+        assert_eq!(out.gripper, Gripper::Close);
+        assert_eq!(flags, cmd_flags::SAFE_STOP | cmd_flags::LATE);
+    }
+
     const LIMITS: HoldLimits = HoldLimits {
         max_holds: 2,
         max_age_ns: 80_000_000,
@@ -714,20 +721,14 @@ mod tests {
             assert_eq!(flags, cmd_flags::HOLD | cmd_flags::LATE);
         }
         // The third late tick in a row stops the arm but keeps the gripper closed on its cube.
-        let (out, flags) = held_output(Some(moving()), 70_000_000, 3, LIMITS);
-        assert_eq!(out.dee, [0.0; 3]);
-        assert_eq!(out.gripper, Gripper::Close);
-        assert_eq!(flags, cmd_flags::SAFE_STOP | cmd_flags::LATE);
+        assert_stop_keeping_the_grip(held_output(Some(moving()), 70_000_000, 3, LIMITS));
     }
 
     #[test]
     fn hold_never_repeats_an_old_move() {
         // The last command went out 2 s ago (stale frames since, the robot stopped the arm):
         // the first late tick after them must not send that move again.
-        let (out, flags) = held_output(Some(moving()), 2_000_000_000, 1, LIMITS);
-        assert_eq!(out.dee, [0.0; 3]);
-        assert_eq!(out.gripper, Gripper::Close);
-        assert_eq!(flags, cmd_flags::SAFE_STOP | cmd_flags::LATE);
+        assert_stop_keeping_the_grip(held_output(Some(moving()), 2_000_000_000, 1, LIMITS));
     }
 
     #[test]
