@@ -149,22 +149,27 @@ impl Controller {
     /// A task for the episode already running is refused (it would reset the window and the
     /// LSTM mid-episode). A restarted robot numbers its messages from 1 again: a task with
     /// sequence number 1 published after the last accepted one starts a new robot session
-    /// ([`TaskStart::RobotRestarted`]); any other repeated or older number is refused.
+    /// ([`TaskStart::RobotRestarted`]), whatever episode it names (a robot that restarts may
+    /// number its episodes afresh too, and the one it names may be the one running here); any
+    /// other repeated or older number is refused.
     pub fn start_task(&mut self, task: &Task) -> Result<TaskStart, Rejection> {
         task.validate(self.res)?;
-        if self.episode == Some(task.episode) {
+        let seq = task.header.seq;
+        let restarted = seq == 1
+            && self.tasks_seq.last().is_some()
+            && task.header.publish_ns > self.last_task_ns;
+        if !restarted && self.episode == Some(task.episode) {
             return Err(Rejection::RunningEpisode {
                 episode: task.episode,
             });
         }
-        let start = match self.tasks_seq.accept(task.header.seq) {
-            Ok(()) => TaskStart::Next,
-            Err(_) if task.header.seq == 1 && task.header.publish_ns > self.last_task_ns => {
-                self.tasks_seq.reset();
-                self.tasks_seq.accept(1)?;
-                TaskStart::RobotRestarted
-            }
-            Err(e) => return Err(e),
+        let start = if restarted {
+            self.tasks_seq.reset();
+            self.tasks_seq.accept(seq)?;
+            TaskStart::RobotRestarted
+        } else {
+            self.tasks_seq.accept(seq)?;
+            TaskStart::Next
         };
         self.last_task_ns = task.header.publish_ns;
         dynimg::rgb_to_chw(task.target_pixels(), self.res as usize, &mut self.target);

@@ -644,6 +644,11 @@ impl SeqTracker {
         }
     }
 
+    /// The last accepted sequence number (None: none yet).
+    pub fn last(&self) -> Option<u64> {
+        self.last
+    }
+
     pub fn reset(&mut self) {
         *self = Self::default();
     }

@@ -457,8 +457,10 @@ fn wait_episode(ports: &RobotPorts, episode: u64, daemon: &Daemon) {
 }
 
 /// A robot process that restarts numbers its messages from 1 again: the live daemon must
-/// serve the new robot's first task (before, it was refused as a repeated sequence number).
-/// A second task for the running episode is refused and changes nothing.
+/// serve the new robot's first task (before, it was refused as a repeated sequence number),
+/// even when it names the episode the old robot was running (a restarted robot may number
+/// its episodes afresh). A second task for the running episode from the same robot is
+/// refused and changes nothing.
 #[test]
 fn a_restarted_robot_is_served_and_a_duplicate_task_is_refused() {
     let prefix = format!("geeco-test-{}-restart", std::process::id());
@@ -480,7 +482,7 @@ fn a_restarted_robot_is_served_and_a_duplicate_task_is_refused() {
             daemon.log_text()
         );
     };
-    for (robot, episode) in [(1u64, 100u64), (2, 200)] {
+    for (robot, episode) in [(1u64, 100u64), (2, 100)] {
         // A fresh bus node and fresh publishers: sequence numbers start at 1 again.
         let bus = Bus::new(&format!("robot{robot}-{}", std::process::id())).unwrap();
         let mut ports = bus.robot_ports(&ServiceNames::new(&prefix)).unwrap();
@@ -490,6 +492,13 @@ fn a_restarted_robot_is_served_and_a_duplicate_task_is_refused() {
         .expect("no heartbeat");
         let t0 = Instant::now();
         send_task_for(&mut ports, episode);
+        if robot == 2 {
+            // The heartbeat already names episode 100 (robot 1's): wait for the restart itself.
+            wait_for(Duration::from_secs(60), || {
+                daemon.log_text().contains("restarted robot").then_some(())
+            })
+            .unwrap_or_else(|| panic!("restart not logged:\n{}", daemon.log_text()));
+        }
         wait_episode(&ports, episode, &daemon);
         frame_answered(&mut ports, episode, 0);
         println!(
@@ -514,10 +523,6 @@ fn a_restarted_robot_is_served_and_a_duplicate_task_is_refused() {
     assert!(
         log.contains("already running"),
         "duplicate task not refused:\n{log}"
-    );
-    assert!(
-        log.contains("restarted robot"),
-        "restart not logged:\n{log}"
     );
     drop(daemon);
     let _ = std::fs::remove_dir_all(&dir);
