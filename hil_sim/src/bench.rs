@@ -73,6 +73,7 @@ pub fn recorder_throughput(
         seed: 1,
         noise: ActionNoise::NONE,
         backdrop: None,
+        push_finish: crate::expert::PushFinish::Hold,
         out: out.clone(),
         progress: false,
     };

@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use crate::control::Action;
+use crate::expert::PushFinish;
 use crate::layout::TaskSpec;
 use crate::noise::ActionNoise;
 use crate::scenario::Backdrop;
@@ -170,6 +171,10 @@ pub struct Meta {
     /// recording); absent otherwise, as in every dataset recorded before it existed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub backdrop: Option<Backdrop>,
+    /// How the pushing expert ended its episodes; absent when it held still (`hold`), as in
+    /// every dataset recorded before the choice existed.
+    #[serde(default, skip_serializing_if = "is_hold")]
+    pub push_finish: PushFinish,
     pub episodes: Vec<EpisodeEntry>,
 }
 
@@ -185,6 +190,10 @@ pub struct OnPolicy {
     pub beta: f64,
 }
 
+fn is_hold(finish: &PushFinish) -> bool {
+    *finish == PushFinish::Hold
+}
+
 impl Meta {
     pub fn new(scenario: &str, res: usize, steps: u32, seed: u64, noise: ActionNoise) -> Self {
         Self {
@@ -198,12 +207,13 @@ impl Meta {
             noise,
             on_policy: None,
             backdrop: None,
+            push_finish: PushFinish::Hold,
             episodes: Vec::new(),
         }
     }
 
-    /// "scenario S, R px, T steps, seed X, noise N[, source][, backdrop]": what must match to
-    /// resume into a folder.
+    /// "scenario S, R px, T steps, seed X, noise N[, source][, backdrop][, push finish F]":
+    /// what must match to resume into a folder.
     pub fn identity(&self) -> String {
         let source = match &self.on_policy {
             None => String::new(),
@@ -213,8 +223,12 @@ impl Meta {
             None => String::new(),
             Some(b) => format!(", backdrop {}", b.name()),
         };
+        let finish = match self.push_finish {
+            PushFinish::Hold => "",
+            PushFinish::RedoLegs => ", push finish redo-legs",
+        };
         format!(
-            "scenario {}, {} px, {} steps, seed {}, noise sigma {} rate {} contact sigma {}{source}{backdrop}",
+            "scenario {}, {} px, {} steps, seed {}, noise sigma {} rate {} contact sigma {}{source}{backdrop}{finish}",
             self.scenario,
             self.res,
             self.steps,

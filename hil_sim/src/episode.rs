@@ -1,7 +1,7 @@
 //! Runs one episode: reset, then for each step observe, decide, apply; metrics on every state.
 
 use crate::control::Action;
-use crate::expert::Expert;
+use crate::expert::{Expert, PushFinish};
 use crate::layout::EpisodeSpec;
 use crate::metrics::{EpisodeResult, MetricTracker};
 use crate::noise::ActionNoise;
@@ -16,17 +16,18 @@ pub const EVAL_STEPS: u32 = 200;
 /// Runs the scripted expert on `spec` for `steps` commands. `on_step(sim, step, label,
 /// executed)` sees each state before its command is applied (what a recorder stores), with the
 /// expert's clean command (the label) and the command the simulation then executes: the label
-/// perturbed by `noise`, equal to it without noise. Metrics cover the `steps + 1` states from
-/// the reset to after the last command.
+/// perturbed by `noise`, equal to it without noise; a push ends as `finish` says. Metrics
+/// cover the `steps + 1` states from the reset to after the last command.
 pub fn run_expert<E>(
     sim: &mut Sim,
     spec: &EpisodeSpec,
     steps: u32,
     noise: ActionNoise,
+    finish: PushFinish,
     mut on_step: impl FnMut(&mut Sim, u32, &Action, &Action) -> Result<(), E>,
 ) -> Result<EpisodeResult, E> {
     sim.reset(spec);
-    let mut expert = Expert::new(sim.kit());
+    let mut expert = Expert::new(sim.kit()).finishing(finish);
     let mut metrics = MetricTracker::default();
     let mut rng = SplitMix64::new(derive_seed(spec.seed, &[0x004e_015e]));
     for step in 0..steps {

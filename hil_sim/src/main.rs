@@ -14,7 +14,7 @@ use hil_sim::episode::{run_expert, EVAL_STEPS, RECORD_STEPS};
 use hil_sim::error::Error;
 use hil_sim::eval::trials::SplitChoice;
 use hil_sim::eval::{self, EvalArgs};
-use hil_sim::expert::Expert;
+use hil_sim::expert::{Expert, PushFinish};
 use hil_sim::layout::EpisodeSpec;
 use hil_sim::metrics::{Report, Tally};
 use hil_sim::noise::ActionNoise;
@@ -56,6 +56,11 @@ enum Command {
         /// Commands per episode (100 as when recording, 200 as when evaluating a controller).
         #[arg(long, default_value_t = RECORD_STEPS)]
         steps: u32,
+        /// Pushing: what the expert does once its legs are pushed. `hold` stays still wherever
+        /// the cube ended (every shipped model's recordings); `redo-legs` pushes a leg again
+        /// whose axis has come more than 2.5 cm off the goal (docs/expert_and_metrics.md).
+        #[arg(long, value_enum, default_value_t = PushFinish::Hold)]
+        push_finish: PushFinish,
         /// Also write the rates as the evaluation report's JSON.
         #[arg(long)]
         report: Option<PathBuf>,
@@ -101,6 +106,11 @@ enum Command {
         /// randomisation; the layouts, tasks and labels are those of the scenario's own).
         #[arg(long, value_enum)]
         backdrop: Option<Backdrop>,
+        /// Pushing: what the expert does once its legs are pushed. `hold` stays still wherever
+        /// the cube ended (every shipped model's recordings); `redo-legs` pushes a leg again
+        /// whose axis has come more than 2.5 cm off the goal (docs/expert_and_metrics.md).
+        #[arg(long, value_enum, default_value_t = PushFinish::Hold)]
+        push_finish: PushFinish,
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
@@ -236,6 +246,7 @@ fn run_expert_cmd(
     episodes: u32,
     seed: u64,
     steps: u32,
+    push_finish: PushFinish,
     report: Option<PathBuf>,
 ) -> Result<()> {
     let mut sim = Sim::new(scenario)?;
@@ -246,6 +257,7 @@ fn run_expert_cmd(
             &spec,
             steps,
             ActionNoise::NONE,
+            push_finish,
             |_, _, _, _| Ok::<(), SimError>(()),
         )?);
     }
@@ -342,8 +354,9 @@ fn run(cli: Cli) -> Result<bool> {
             episodes,
             seed,
             steps,
+            push_finish,
             report,
-        } => run_expert_cmd(scenario, episodes, seed, steps, report)?,
+        } => run_expert_cmd(scenario, episodes, seed, steps, push_finish, report)?,
         Command::Record {
             scenario,
             episodes,
@@ -355,6 +368,7 @@ fn run(cli: Cli) -> Result<bool> {
             noise_rate,
             contact_noise,
             backdrop,
+            push_finish,
             quiet,
         } => {
             let cfg = RecordConfig {
@@ -365,6 +379,7 @@ fn run(cli: Cli) -> Result<bool> {
                 seed,
                 noise: ActionNoise::new(noise, noise_rate)?.with_contact(contact_noise)?,
                 backdrop,
+                push_finish,
                 out,
                 progress: !quiet,
             };

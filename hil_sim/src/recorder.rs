@@ -23,6 +23,7 @@ use crate::dataset::{
     Meta, Split, EPISODE_DIR,
 };
 use crate::episode::run_expert;
+use crate::expert::PushFinish;
 use crate::layout::{EpisodeSpec, TaskSpec};
 use crate::metrics::EpisodeResult;
 use crate::noise::ActionNoise;
@@ -56,6 +57,8 @@ pub struct RecordConfig {
     pub noise: ActionNoise,
     /// Another backdrop than the scenario's own (domain randomisation); `None`: the scenario's.
     pub backdrop: Option<Backdrop>,
+    /// How the pushing expert ends an episode.
+    pub push_finish: PushFinish,
     pub out: PathBuf,
     /// Draw a progress bar on stderr (when it is a terminal).
     pub progress: bool,
@@ -118,15 +121,23 @@ pub fn record_episode(
     spec: &EpisodeSpec,
     steps: u32,
     noise: ActionNoise,
+    finish: PushFinish,
 ) -> Result<(EpisodeData, EpisodeResult), SimError> {
     let mut data = EpisodeData::with_capacity(steps as usize, cam.res());
     let mut executed = Vec::with_capacity(steps as usize);
-    let result = run_expert(sim, spec, steps, noise, |sim, _step, label, done| {
-        let (truth, joints) = (sim.truth(), sim.joints());
-        data.push_step(cam.render(sim)?, joints, &truth, label);
-        executed.push(done.to_row());
-        Ok::<(), SimError>(())
-    })?;
+    let result = run_expert(
+        sim,
+        spec,
+        steps,
+        noise,
+        finish,
+        |sim, _step, label, done| {
+            let (truth, joints) = (sim.truth(), sim.joints());
+            data.push_step(cam.render(sim)?, joints, &truth, label);
+            executed.push(done.to_row());
+            Ok::<(), SimError>(())
+        },
+    )?;
     if !noise.is_none() {
         data.executed = Some(executed);
     }
@@ -189,6 +200,7 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordSummary> {
         .map_err(io_err(&cfg.out.join(EPISODE_DIR)))?;
     let fresh = Meta {
         backdrop: cfg.backdrop,
+        push_finish: cfg.push_finish,
         ..Meta::new(cfg.scenario.name(), cfg.res, cfg.steps, cfg.seed, cfg.noise)
     };
     let mut meta = Meta::resume_or(&cfg.out, fresh)?;
@@ -237,7 +249,14 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordSummary> {
         for attempt in 0..MAX_ATTEMPTS {
             let spec = slot.spec(cfg.scenario, cfg.seed, attempt);
             seed = spec.seed;
-            let (d, r) = record_episode(&mut sim, &mut cam, &spec, cfg.steps, cfg.noise)?;
+            let (d, r) = record_episode(
+                &mut sim,
+                &mut cam,
+                &spec,
+                cfg.steps,
+                cfg.noise,
+                cfg.push_finish,
+            )?;
             (data, result) = (Some(d), Some(r));
             if r.goal {
                 break;
@@ -288,10 +307,18 @@ mod tests {
         let steps = 60;
         let mut sim = Sim::new(scenario).unwrap();
         let mut cam = Camera::new(&sim, 16).unwrap();
-        let (clean, _) =
-            record_episode(&mut sim, &mut cam, &spec, steps, ActionNoise::NONE).unwrap();
+        let (clean, _) = record_episode(
+            &mut sim,
+            &mut cam,
+            &spec,
+            steps,
+            ActionNoise::NONE,
+            PushFinish::Hold,
+        )
+        .unwrap();
         assert!(clean.executed.is_none());
-        let (noisy, _) = record_episode(&mut sim, &mut cam, &spec, steps, noise).unwrap();
+        let (noisy, _) =
+            record_episode(&mut sim, &mut cam, &spec, steps, noise, PushFinish::Hold).unwrap();
         let executed = noisy
             .executed
             .expect("a noisy recording stores what it executed");

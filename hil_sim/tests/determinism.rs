@@ -3,7 +3,7 @@
 use hil_sim::camera::Camera;
 use hil_sim::dataset::sha256_hex;
 use hil_sim::episode::{run_expert, RECORD_STEPS};
-use hil_sim::expert::Expert;
+use hil_sim::expert::{Expert, PushFinish};
 use hil_sim::layout::EpisodeSpec;
 use hil_sim::noise::ActionNoise;
 use hil_sim::scenario::Scenario;
@@ -54,6 +54,7 @@ fn reset_clears_the_previous_episode() {
         &EpisodeSpec::from_seed(scenario, 99),
         50,
         ActionNoise::NONE,
+        PushFinish::Hold,
         |_, _, _, _| Ok::<(), SimError>(()),
     )
     .unwrap();
@@ -80,6 +81,7 @@ fn expert_run(seed: u64, noise: ActionNoise) -> (Vec<[f64; 3]>, Vec<[f64; 3]>, b
         &EpisodeSpec::from_seed(scenario, seed),
         RECORD_STEPS,
         noise,
+        PushFinish::Hold,
         |sim, _, action, _| {
             path.push(sim.truth().ee);
             labels.push(action.delta);

@@ -21,6 +21,7 @@ fn config(out: &Path, episodes: u64) -> RecordConfig {
         seed: 7,
         noise: hil_sim::noise::ActionNoise::NONE,
         backdrop: None,
+        push_finish: hil_sim::expert::PushFinish::Hold,
         out: out.to_path_buf(),
         progress: false,
     }
@@ -77,6 +78,7 @@ fn record_verify_resume_and_reject_corruption() {
         ),
         100,
         hil_sim::noise::ActionNoise::NONE,
+        hil_sim::expert::PushFinish::Hold,
     )
     .unwrap()
     .0;
@@ -160,6 +162,29 @@ fn noisy_recordings_say_so_and_refuse_to_resume_without_noise() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// How the pushing expert finished is part of a dataset's identity: stored in meta.json, and a
+/// resume with the other choice is refused (its new episodes would mix two experts).
+#[test]
+fn the_push_finish_is_stored_and_must_match_to_resume() {
+    use hil_sim::expert::PushFinish;
+    let dir = temp_dir("finish");
+    record(&RecordConfig {
+        scenario: Scenario::Goal2Cube2Push,
+        push_finish: PushFinish::RedoLegs,
+        ..config(&dir, 1)
+    })
+    .unwrap();
+    assert_eq!(Meta::load(&dir).unwrap().push_finish, PushFinish::RedoLegs);
+    let err = record(&RecordConfig {
+        scenario: Scenario::Goal2Cube2Push,
+        ..config(&dir, 2)
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("push finish redo-legs"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 /// A randomised backdrop keeps the scenario's layouts, tasks and labels; only the picture
 /// changes, the stripes differ from episode to episode, and a resume must name it.
 #[test]
@@ -170,6 +195,7 @@ fn a_randomised_backdrop_changes_the_frames_not_the_labels_and_must_match_to_res
         res,
         steps: 30,
         backdrop,
+        push_finish: hil_sim::expert::PushFinish::Hold,
         ..config(dir, 2)
     };
     record(&with(&plain, None)).unwrap();
@@ -214,6 +240,7 @@ fn a_drifting_backdrop_starts_as_the_still_one_and_moves_before_the_target_image
         res,
         steps,
         backdrop: Some(backdrop),
+        push_finish: hil_sim::expert::PushFinish::Hold,
         ..config(dir, 1)
     };
     record(&with(&still, Backdrop::RandomStripes)).unwrap();

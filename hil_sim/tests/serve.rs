@@ -188,6 +188,7 @@ fn lockstep_applies_valid_commands_and_rejects_bad_ones() {
         &spec,
         100,
         hil_sim::noise::ActionNoise::NONE,
+        hil_sim::expert::PushFinish::Hold,
     )
     .unwrap();
     assert_eq!(seen.target, demo.rgb[99 * RES * RES * 3..].to_vec());

@@ -96,6 +96,11 @@ def summarise(index: int, r: dict) -> str:
         parts.append(f"|policy-expert| before {gap[:first].mean():.3f}, after {gap[first:].mean():.3f}")
         moved = np.abs(r["policy"][first:, :3]).max(1)
         parts.append(f"policy |move| after: median {np.median(moved):.3f}, max {moved.max():.2f}")
+    if not ok:
+        # A policy that holds still here thinks it is done (the expert would still move).
+        still = np.abs(r["policy"][:, :3]).max(1) == 0
+        trailing = len(still) if still.all() else int(np.argmin(still[::-1]))
+        parts.append(f"still for its last {trailing} steps")
     return "; ".join(parts)
 
 

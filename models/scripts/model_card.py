@@ -56,6 +56,8 @@ def noise_text(cfg: dict) -> str:
             if noise.get("contact_sigma"):
                 text += f" and {noise['contact_sigma']} in the contact phases"
             text += f" at rate {noise['rate']}"
+        if meta.get("push_finish") == "redo-legs":
+            text += ", the expert pushing a leg again that ended over 2.5 cm off (`--push-finish redo-legs`)"
         parts.append(text if isinstance(data, str) else f"`{os.path.basename(root)}` {text}")
     if parts == ["without execution noise"]:
         return ""

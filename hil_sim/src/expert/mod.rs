@@ -42,6 +42,28 @@ fn grip_height(obj: [f64; 3]) -> f64 {
     obj[2].max(TABLE_Z + MIN_GRASP_HEIGHT)
 }
 
+/// What the pushing expert does once its legs are pushed (pick-and-place has no such choice).
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum PushFinish {
+    /// Hold still wherever the cube ended (every recording before the choice existed).
+    #[default]
+    Hold,
+    /// Push a leg again whose axis has come more than 2.5 cm off the goal, by the relabelling
+    /// expert's rule (docs/expert_and_metrics.md, Pushing).
+    RedoLegs,
+}
+
 /// A scripted expert for one episode.
 #[derive(Debug, Clone)]
 pub enum Expert {
@@ -54,6 +76,14 @@ impl Expert {
         match kit.skill {
             Skill::PickPlace => Expert::PickPlace(pick_place::PickPlace::default()),
             Skill::Push => Expert::Push(push::Push::default()),
+        }
+    }
+
+    /// The same expert, finishing a push as `finish` says.
+    pub fn finishing(self, finish: PushFinish) -> Self {
+        match self {
+            Expert::Push(e) => Expert::Push(e.finishing(finish)),
+            other => other,
         }
     }
 

@@ -4,8 +4,10 @@
 //! The order of the two legs is planned once at the start: x first, unless the other object
 //! sits where the gripper would land or in the swept path, then y first. The push itself is
 //! slowed to half speed, since at full speed the fingers bat the cube away.
+//! With `PushFinish::RedoLegs` a finished expert takes a leg up again if its axis has come more
+//! than `REDO_TOL` off.
 
-use super::{grip_height, horizontal, norm, sub, toward};
+use super::{grip_height, horizontal, norm, sub, toward, PushFinish};
 use crate::control::{Action, Gripper};
 use crate::geometry::{CUBE_HALF, FINGER_HALF, FINGER_OFFSET};
 use crate::sim::Truth;
@@ -76,6 +78,7 @@ pub struct Push {
     phase: Phase,
     /// Axes in the order they are pushed.
     order: [usize; 2],
+    finish: PushFinish,
 }
 
 /// Sign of the push along `axis` that brings the object towards the goal.
@@ -127,6 +130,10 @@ fn lined_up(t: &Truth, axis: usize, dir: f64, z: f64, across: f64) -> bool {
 }
 
 impl Push {
+    pub fn finishing(self, finish: PushFinish) -> Self {
+        Self { finish, ..self }
+    }
+
     /// Re-derives the phase from ground truth alone, for states the expert did not drive
     /// into (a policy's, when relabelling). The leg order stays the one planned at the start,
     /// as in the expert's own demonstrations (planning again whenever the object moved made
@@ -139,7 +146,6 @@ impl Push {
             return;
         }
         let z = grip_height(t.obj);
-        let order = self.order;
         let (want, redo) = (self.leg_off(t, 0, AXIS_TOL), self.leg_off(t, 0, REDO_TOL));
         // The leg the expert would push next, or the one a relabelled state is sent to.
         let wanted = |leg: usize| want == Some(leg) || redo == Some(leg);
@@ -170,23 +176,29 @@ impl Push {
         }
         self.phase = match redo {
             None => Phase::Done,
-            Some(leg) => {
-                let axis = order[leg];
-                let dir = push_dir(t.obj, t.goal, axis);
-                if lined_up(t, axis, dir, z, PUSH_ACROSS_TOL) {
-                    Phase::Push { leg, dir }
-                } else if t.ee[2] > z + CLEARANCE / 2.0 {
-                    Phase::Above { leg }
-                } else {
-                    Phase::Retreat {
-                        leg,
-                        dir: 0.0,
-                        from: t.ee,
-                        next: leg,
-                    }
-                }
-            }
+            Some(leg) => self.resume(t, leg),
         };
+    }
+
+    /// The phase that takes up leg `leg` from the state `t`: pushing if lined up, lining up
+    /// from above if the gripper is high, otherwise up first (a sideways move at pushing
+    /// height could sweep the object or the other one).
+    fn resume(&self, t: &Truth, leg: usize) -> Phase {
+        let z = grip_height(t.obj);
+        let axis = self.order[leg];
+        let dir = push_dir(t.obj, t.goal, axis);
+        if lined_up(t, axis, dir, z, PUSH_ACROSS_TOL) {
+            Phase::Push { leg, dir }
+        } else if t.ee[2] > z + CLEARANCE / 2.0 {
+            Phase::Above { leg }
+        } else {
+            Phase::Retreat {
+                leg,
+                dir: 0.0,
+                from: t.ee,
+                next: leg,
+            }
+        }
     }
 
     pub fn phase_name(&self) -> &'static str {
@@ -294,7 +306,16 @@ impl Push {
                     }
                     return toward(target, t.ee, Gripper::Close);
                 }
-                Phase::Done => return Action::new([0.0; 3], Gripper::Close),
+                // With `RedoLegs`, a leg the later one pushed off again (or one that
+                // overshot) is pushed once more, by the rule the relabelling expert uses:
+                // holding still there taught the policy to stop with its cube 2.5-5 cm off,
+                // and its own stops land further off, outside the 5 cm of a success.
+                Phase::Done => match self.leg_off(t, 0, REDO_TOL) {
+                    Some(leg) if self.finish == PushFinish::RedoLegs => {
+                        self.phase = self.resume(t, leg)
+                    }
+                    _ => return Action::new([0.0; 3], Gripper::Close),
+                },
             }
         }
     }
@@ -307,4 +328,57 @@ fn capped(mut a: Action, max: f64) -> Action {
         a.delta = a.delta.map(|d| d * max / peak);
     }
     a
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::TABLE_Z;
+
+    /// A finished expert with its cube `off` m from the goal along x, the gripper at rest at
+    /// pushing height beside it (where the last leg along y left it).
+    fn done_with_cube_off(off: f64, finish: PushFinish) -> (Push, Truth) {
+        let goal = [0.8, 0.1, TABLE_Z + CUBE_HALF];
+        let obj = [goal[0] - off, goal[1], goal[2]];
+        let z = grip_height(obj);
+        let t = Truth {
+            ee: [obj[0], obj[1] - 0.06, z],
+            obj,
+            goal,
+            finger: [0.0; 2],
+            gripper: [obj[0], obj[1] - 0.06, z + 0.1],
+            other: None,
+        };
+        let push = Push {
+            phase: Phase::Done,
+            order: [0, 1],
+            finish,
+        };
+        (push, t)
+    }
+
+    #[test]
+    fn done_holds_still_with_the_cube_on_its_goal() {
+        for finish in [PushFinish::Hold, PushFinish::RedoLegs] {
+            let (mut push, t) = done_with_cube_off(0.02, finish);
+            assert_eq!(push.act(&t).delta, [0.0; 3]);
+            assert_eq!(push.phase_name(), "done");
+        }
+    }
+
+    #[test]
+    fn hold_holds_still_wherever_the_cube_ended() {
+        let (mut push, t) = done_with_cube_off(0.04, PushFinish::Hold);
+        assert_eq!(push.act(&t).delta, [0.0; 3]);
+    }
+
+    #[test]
+    fn done_pushes_a_leg_again_that_the_later_one_pushed_off() {
+        // 4 cm off along the first leg's axis: still inside a success (5 cm), but the expert
+        // does not stop there, so its demonstrations never show stopping there.
+        let (mut push, t) = done_with_cube_off(0.04, PushFinish::RedoLegs);
+        let a = push.act(&t);
+        assert_eq!(push.phase_name(), "retreat", "{a:?}");
+        assert!(a.delta[2] > 0.0, "rises first, clear of the cube: {a:?}");
+    }
 }
