@@ -307,9 +307,9 @@ impl Push {
                     return toward(target, t.ee, Gripper::Close);
                 }
                 // With `RedoLegs`, a leg the later one pushed off again (or one that
-                // overshot) is pushed once more, by the rule the relabelling expert uses:
-                // holding still there taught the policy to stop with its cube 2.5-5 cm off,
-                // and its own stops land further off, outside the 5 cm of a success.
+                // overshot) is pushed once more, by the rule the relabelling expert uses, so
+                // that no demonstration shows stopping with the cube 2.5-5 cm off
+                // (docs/experiments.md, "Demonstrations that never stop short").
                 Phase::Done => match self.leg_off(t, 0, REDO_TOL) {
                     Some(leg) if self.finish == PushFinish::RedoLegs => {
                         self.phase = self.resume(t, leg)
