@@ -26,4 +26,6 @@ pub enum Error {
     Serve(#[from] ServeError),
     #[error(transparent)]
     Eval(#[from] EvalError),
+    #[error(transparent)]
+    PushFinish(#[from] crate::expert::PushFinishError),
 }

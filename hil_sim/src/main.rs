@@ -249,6 +249,7 @@ fn run_expert_cmd(
     push_finish: PushFinish,
     report: Option<PathBuf>,
 ) -> Result<()> {
+    push_finish.check(scenario)?;
     let mut sim = Sim::new(scenario)?;
     let mut tally = Tally::default();
     for spec in random_specs(scenario, seed, episodes) {

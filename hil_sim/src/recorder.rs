@@ -23,7 +23,7 @@ use crate::dataset::{
     Meta, Split, EPISODE_DIR,
 };
 use crate::episode::run_expert;
-use crate::expert::PushFinish;
+use crate::expert::{PushFinish, PushFinishError};
 use crate::layout::{EpisodeSpec, TaskSpec};
 use crate::metrics::EpisodeResult;
 use crate::noise::ActionNoise;
@@ -38,6 +38,8 @@ pub enum RecordError {
     Sim(#[from] SimError),
     #[error(transparent)]
     Dataset(#[from] DatasetError),
+    #[error(transparent)]
+    PushFinish(#[from] PushFinishError),
 }
 
 type Result<T, E = RecordError> = std::result::Result<T, E>;
@@ -195,6 +197,7 @@ pub fn store_episode(
 
 /// Records (or completes) a dataset.
 pub fn record(cfg: &RecordConfig) -> Result<RecordSummary> {
+    cfg.push_finish.check(cfg.scenario)?;
     let start = Instant::now();
     std::fs::create_dir_all(cfg.out.join(EPISODE_DIR))
         .map_err(io_err(&cfg.out.join(EPISODE_DIR)))?;

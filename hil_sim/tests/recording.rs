@@ -183,6 +183,17 @@ fn the_push_finish_is_stored_and_must_match_to_resume() {
     .to_string();
     assert!(err.contains("push finish redo-legs"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
+    // Pick-and-place has no push to finish: refused before anything is written.
+    let pick = temp_dir("finish-pick");
+    let err = record(&RecordConfig {
+        push_finish: PushFinish::RedoLegs,
+        ..config(&pick, 1)
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("pushing scenarios only"), "{err}");
+    assert!(!pick.join("meta.json").exists());
+    let _ = std::fs::remove_dir_all(&pick);
 }
 
 /// A randomised backdrop keeps the scenario's layouts, tasks and labels; only the picture

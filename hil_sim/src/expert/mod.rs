@@ -11,7 +11,7 @@ pub use pick_place::{GRASP_DZ, GRASP_XY};
 
 use crate::control::{Action, Gripper};
 use crate::geometry::TABLE_Z;
-use crate::scenario::{Kit, Skill};
+use crate::scenario::{kit, Kit, Scenario, Skill};
 use crate::sim::Truth;
 
 /// Proportional gain from position error (m) to command units.
@@ -62,6 +62,24 @@ pub enum PushFinish {
     /// Push a leg again whose axis has come more than 2.5 cm off the goal, by the relabelling
     /// expert's rule (docs/expert_and_metrics.md, Pushing).
     RedoLegs,
+}
+
+impl PushFinish {
+    /// Refuses `redo-legs` for a scenario that is not pushing: it would be stored in the
+    /// dataset and mean nothing.
+    pub fn check(self, scenario: Scenario) -> Result<(), PushFinishError> {
+        if self != PushFinish::Hold && kit(scenario).skill != Skill::Push {
+            return Err(PushFinishError { scenario });
+        }
+        Ok(())
+    }
+}
+
+/// `--push-finish redo-legs` given for a scenario without pushing.
+#[derive(Debug, thiserror::Error)]
+#[error("--push-finish redo-legs applies to pushing scenarios only; {scenario} is not one")]
+pub struct PushFinishError {
+    pub scenario: Scenario,
 }
 
 /// A scripted expert for one episode.
