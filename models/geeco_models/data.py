@@ -6,6 +6,9 @@ Reading
 once, checks its size against ``bytes`` and its SHA-256 against ``sha256``, parses it as
 safetensors and checks tensor names, dtypes and shapes. An episode that fails any check is
 reported (``logging.warning`` and ``dataset.skipped``) and skipped, never read silently.
+``finished_only`` also leaves out (``dataset.unfinished``) every episode whose expert still moves
+the end effector at its last step: its last frame, the training target, shows a push not yet
+ended, where every evaluation target shows a finished one (``train --finished-only``).
 
 All episodes of a split are concatenated into flat arrays indexed by a global step index
 (``start[e] + t``): uint8 frames as [N, 3, R, R] (transposed once from the file's HWC), joints,
@@ -239,7 +242,8 @@ class DemoDataset:
     def __init__(self, root, split: str | None = "train", variant: str = "geeco-f",
                  k: int = dynimg.K_DEFAULT, precompute="auto", mem_fraction: float = 0.35,
                  max_episodes: int | None = None, clip_dee: bool = True,
-                 aux_centre=AUX_CENTRE, aux_scale: float = AUX_SCALE):
+                 aux_centre=AUX_CENTRE, aux_scale: float = AUX_SCALE,
+                 finished_only: bool = False):
         roots = as_roots(root)
         metas = load_metas(roots)
         self.root = "+".join(roots)
@@ -249,6 +253,7 @@ class DemoDataset:
         self.variant = variant
         self.split = split
         self.skipped: list[tuple[int, str]] = []
+        self.unfinished: list[int] = []  # left out by finished_only
         entries = [(r, e) for r, m in zip(roots, metas) for e in m["episodes"]
                    if split is None or e.get("split") == split]
         if max_episodes is not None:
@@ -271,6 +276,9 @@ class DemoDataset:
                 log.warning("skipping episode %s: %s", e.get("index"), err)
                 self.skipped.append((e.get("index"), str(err)))
                 continue
+            if finished_only and "target" not in x and np.any(x["cmd"][-1, :3] != 0):
+                self.unfinished.append(e.get("index"))
+                continue
             a = len(eps) * steps
             frames[a:a + steps] = x.pop("rgb").transpose(0, 3, 1, 2)
             eps.append(x)
@@ -278,7 +286,8 @@ class DemoDataset:
         self.read_s = time.perf_counter() - t0
         if not eps:
             raise ValueError(f"{self.root}: no readable episode in split {split!r} "
-                             f"({len(self.skipped)} skipped)")
+                             f"({len(self.skipped)} skipped, {len(self.unfinished)} unfinished "
+                             "left out)")
         lens = np.full(len(eps), steps, dtype=np.int64)
         self.lens = lens
         self.start = np.concatenate([[0], np.cumsum(lens)[:-1]]).astype(np.int64)
@@ -338,8 +347,10 @@ class DemoDataset:
                     self.diff[a:b] = dynimg.episode_diff_np(
                         f, target_u8=self.frames[self.target_of_ep[i]])
         self.precompute_s = time.perf_counter() - t1
-        log.info("%s/%s: %d episodes (%d skipped), %d windows, read %.2fs, dynimg %.2fs (%s)",
-                 self.root, split, len(eps), len(self.skipped), self.n_steps, self.read_s,
+        log.info("%s/%s: %d episodes (%d skipped, %d unfinished left out), %d windows, "
+                 "read %.2fs, dynimg %.2fs (%s)",
+                 self.root, split, len(eps), len(self.skipped), len(self.unfinished),
+                 self.n_steps, self.read_s,
                  self.precompute_s, "precomputed" if self.precomputed else "on the fly")
 
     # ------------------------------------------------------------------------------------------

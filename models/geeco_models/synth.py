@@ -103,3 +103,22 @@ def write_dataset(root: str, n_episodes: int = 8, res: int = 16, steps: int = 20
     with open(os.path.join(root, "meta.json"), "w") as f:
         json.dump(meta, f, indent=1)
     return meta
+
+
+def rewrite_episode(root: str, meta: dict, k: int, change, header: dict | None = None) -> None:
+    """Rewrites episode k's tensors through ``change`` (edits the dict in place) and stores its
+    new size and hash in ``meta.json``: a dataset that differs from a recorded one only where a
+    test says."""
+    from safetensors.numpy import load, save
+
+    entry = meta["episodes"][k]
+    path = os.path.join(root, entry["file"])
+    with open(path, "rb") as f:
+        tensors = load(f.read())
+    change(tensors)
+    raw = save(tensors, metadata=header)
+    with open(path, "wb") as f:
+        f.write(raw)
+    entry["bytes"], entry["sha256"] = len(raw), hashlib.sha256(raw).hexdigest()
+    with open(os.path.join(root, "meta.json"), "w") as f:
+        json.dump(meta, f, indent=1)

@@ -55,8 +55,9 @@ log = logging.getLogger("geeco_models.train")
 
 # the saved data streams index this dataset's episodes
 COMPAT_KEYS = ("variant", "res", "unshuffle", "width", "hidden", "k", "lam", "batch", "seq_len",
-               "lr", "seed", "clip_dee", "dataset", "shift", "ema")
-COMPAT_DEFAULTS = {"shift": 0, "ema": 0.0}  # what a config from before the key was added ran with
+               "lr", "seed", "clip_dee", "dataset", "shift", "ema", "finished_only")
+# what a config from before the key was added ran with
+COMPAT_DEFAULTS = {"shift": 0, "ema": 0.0, "finished_only": False}
 SCHEDULE_KEYS = ("steps", "lr_decay_from", "lr_final")  # what a resume may change
 
 
@@ -179,6 +180,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "decay (e.g. 0.999: about the last 1000 steps), saved as ema_last.pt "
                         "and ema_step_N.pt and validated beside the raw weights (see ema.py); "
                         "0 = off")
+    p.add_argument("--finished-only", action="store_true",
+                   help="leave out every episode whose expert still moves at its last step: "
+                        "its last frame, the training target, shows an unfinished task "
+                        "(e.g. a leg of `record --push-finish redo-legs` not yet ended)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     return p
 
@@ -424,7 +429,8 @@ def main(argv=None):
               "width": args.width, "hidden": args.hidden,
               "k": net_cfg.k, "lam": args.lam, "batch": args.batch, "seq_len": args.seq_len,
               "lr": args.lr, "seed": args.seed, "clip_dee": args.clip_dee,
-              "dataset": D.dataset_id(args.data), "shift": args.shift, "ema": args.ema}
+              "dataset": D.dataset_id(args.data), "shift": args.shift, "ema": args.ema,
+              "finished_only": args.finished_only}
     old = None
     if resume:
         with open(cfg_path) as f:
@@ -442,10 +448,12 @@ def main(argv=None):
             return 0
     precompute = {"auto": "auto", "yes": True, "no": False}[args.precompute]
     ds = D.DemoDataset(args.data, "train", args.variant, precompute=precompute,
-                       max_episodes=args.max_train_episodes, clip_dee=args.clip_dee)
+                       max_episodes=args.max_train_episodes, clip_dee=args.clip_dee,
+                       finished_only=args.finished_only)
     try:
         vds = D.DemoDataset(args.data, "val", args.variant, precompute=precompute,
-                            clip_dee=args.clip_dee, max_episodes=args.val_episodes)
+                            clip_dee=args.clip_dee, max_episodes=args.val_episodes,
+                            finished_only=args.finished_only)
     except ValueError as e:
         log.warning("no validation split: %s", e)
         vds = None
@@ -460,6 +468,7 @@ def main(argv=None):
         "scenario": meta.get("scenario"), "train_episodes": ds.n_episodes,
         "train_windows": len(ds), "val_episodes": vds.n_episodes if vds else 0,
         "skipped_episodes": [list(x) for x in ds.skipped + (vds.skipped if vds else [])],
+        "unfinished_left_out": len(ds.unfinished) + (len(vds.unfinished) if vds else 0),
         "net": net_cfg.to_dict(), "device": args.device, "world_size": dist_.world,
         "threads": threads, "torch": torch.__version__, "commit": git_commit(),
         "selection": "lowest validation action loss (MSE dee + CE grip)",

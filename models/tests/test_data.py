@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from geeco_models import data as D
-from geeco_models import dynimg
+from geeco_models import dynimg, synth
 from geeco_models.nets import AUX_CENTRE, AUX_SCALE
 from safetensors.numpy import load_file
 
@@ -26,6 +26,24 @@ def test_corrupt_episodes_skipped(dataset_dir, caplog):
     assert all(e["index"] not in meta["broken"] for e in ds.entries)
     assert ds.n_episodes == 8
     assert "skipping episode" in caplog.text
+
+
+def test_finished_only_leaves_out_episodes_still_moving_at_their_target(tmp_path):
+    # The synthetic expert moves at every step; episodes 0 and 5 (train) are made to end still.
+    root = str(tmp_path / "d")
+    meta = synth.write_dataset(root, n_episodes=12, res=16, steps=20, seed=4)
+    for k in (0, 5):
+        synth.rewrite_episode(root, meta, k, lambda t: t["cmd"].__setitem__((-1, slice(0, 3)), 0))
+    every = D.DemoDataset(root, "train")
+    assert every.n_episodes == 8 and every.unfinished == []
+    ds = D.DemoDataset(root, "train", finished_only=True)
+    assert [e["index"] for e in ds.entries] == [0, 5]
+    assert ds.unfinished == [1, 2, 3, 4, 6, 7] and ds.skipped == []
+    # the windows and targets are those of the two episodes, as without the filter
+    for i, k in enumerate((0, 5)):
+        assert np.array_equal(ds.frames[ds.target_of_ep[i]], every.frames[every.target_of_ep[k]])
+    with pytest.raises(ValueError, match="no readable episode.*4 unfinished left out"):
+        D.DemoDataset(root, "val", finished_only=True)
 
 
 def test_window_contents(dataset_dir):

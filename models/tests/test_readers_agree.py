@@ -4,7 +4,6 @@ skips, `hil_sim verify` (the Rust reader) refuses or reports bad too, and the ot
 Needs `target/debug/hil_sim`, which the README's test command builds before pytest runs
 (GEECO_BIN_DIR picks another folder).
 """
-import hashlib
 import json
 import os
 import shutil
@@ -40,19 +39,6 @@ def store_meta(root, meta):
         json.dump(meta, f)
 
 
-def rewrite_episode(root, meta, k, change, header=None):
-    """Rewrites episode k's tensors through ``change`` and updates its size and hash."""
-    from safetensors.numpy import load, save
-    entry = meta["episodes"][k]
-    path = os.path.join(root, entry["file"])
-    tensors = load(open(path, "rb").read())
-    change(tensors)
-    raw = save(tensors, metadata=header)
-    open(path, "wb").write(raw)
-    entry["bytes"], entry["sha256"] = len(raw), hashlib.sha256(raw).hexdigest()
-    store_meta(root, meta)
-
-
 def rust_verify(root):
     assert os.path.exists(HIL_SIM), f"{HIL_SIM} missing: build it with `cargo build` first"
     r = subprocess.run([HIL_SIM, "verify", root], capture_output=True, text=True, timeout=120)
@@ -80,7 +66,7 @@ def test_a_clean_dataset_passes_both(clean):
 ])
 def test_a_bad_episode_is_bad_for_both(clean, tmp_path, name, change, header):
     root, meta = copy(clean, tmp_path, name)
-    rewrite_episode(root, meta, 1, change, header)
+    synth.rewrite_episode(root, meta, 1, change, header)
     rc, out = rust_verify(root)
     assert rc == 1 and "episode 1:" in out and "3 of 4 episodes verified" in out, out
     assert python_skipped(root) == [1]

@@ -94,6 +94,8 @@ def test_resume_refuses_other_config(dataset_dir, tmp_path):
     for steps in (4, 2):  # a run to go on, and a finished one
         with pytest.raises(SystemExit, match="seq_len"):
             run(dataset_dir, out, steps, "--resume", "--seq-len", "2")
+        with pytest.raises(SystemExit, match="finished_only"):  # other episodes: other streams
+            run(dataset_dir, out, steps, "--resume", "--finished-only")
 
 
 def test_bf16_autocast_warm_start_and_kept_snapshots(dataset_dir, tmp_path):
