@@ -373,6 +373,26 @@ mod tests {
     }
 
     #[test]
+    fn the_last_leg_ending_with_the_first_axis_off_takes_it_up_at_once_when_redoing() {
+        // Pushing along y (the second leg), the cube level with the goal along y and 4 cm off
+        // along x: this step ends the leg.
+        let (_, mut t) = done_with_cube_off(0.04, PushFinish::Hold);
+        t.ee = [t.obj[0], t.obj[1] - CUBE_HALF - CLOSED_HALF[1], t.ee[2]];
+        let pushing = |finish| Push {
+            phase: Phase::Push { leg: 1, dir: 1.0 },
+            order: [0, 1],
+            finish,
+        };
+        let mut hold = pushing(PushFinish::Hold);
+        assert_eq!(hold.act(&t).delta, [0.0; 3]);
+        assert_eq!(hold.phase_name(), "done");
+        let mut redo = pushing(PushFinish::RedoLegs);
+        let a = redo.act(&t);
+        assert_ne!(a.delta, [0.0; 3], "{a:?}");
+        assert_eq!(redo.phase_name(), "retreat");
+    }
+
+    #[test]
     fn done_pushes_a_leg_again_that_the_later_one_pushed_off() {
         // 4 cm off along the first leg's axis: still inside a success (5 cm), but the expert
         // does not stop there, so its demonstrations never show stopping there.
