@@ -15,7 +15,8 @@ LeRobot's by construction::
     OUT/data/chunk-000/file-000.parquet                one row per frame
     OUT/videos/observation.images.camera/chunk-000/file-000.mp4
     OUT/videos/observation.images.goal/chunk-000/file-000.mp4
-    OUT/meta/geeco.json                                this exporter's: each episode's source
+    OUT/meta/geeco.json                                this exporter's: the recording's
+                                                       settings, each episode's source
 
 Frame t of an episode is the state before its t-th command, as in the source:
 
@@ -50,8 +51,9 @@ what the GEECO controller sees: camera, goal image and joints, and predicts the 
 Splits. The recorder cycles layout groups over train, train, val, test. Episodes are written
 split by split (train, then val, then test; in source order within each), so each split is one
 range of episode indices and ``info.json`` says ``"splits": {"train": "0:a", "val": "a:b",
-"test": "b:c"}``. ``meta/geeco.json`` maps every LeRobot episode to its source episode (index,
-layout seed, task, split, success).
+"test": "b:c"}``. ``meta/geeco.json`` carries every setting of the source ``meta.json`` (noise,
+on-policy source, backdrop, push finish, ...) and maps every LeRobot episode to its source
+episode (index, layout seed, task, split, success).
 
 Video: h264 (yuv420p) by default, which PyAV writes and torchcodec / PyAV decode; ``--vcodec
 libsvtav1`` gives LeRobot's default AV1, both at LeRobot's settings (crf 30, a key frame every
@@ -280,10 +282,10 @@ def _write(data, out, repo_id, vcodec, progress, meta, good, skipped, executed) 
     ds.meta.info["splits"] = splits
     write_info(ds.meta.info, ds.root)
     with open(os.path.join(out, "meta", "geeco.json"), "w") as f:
-        json.dump({"source": os.path.abspath(data), "format": meta.get("format"),
-                   "version": meta.get("version"), "scenario": scenario, "res": res,
-                   "steps": steps, "fps": fps, "seed": meta.get("seed"),
-                   "noise": meta.get("noise"), "on_policy": meta.get("on_policy"),
+        # Every setting of the recording (noise, on-policy source, backdrop, push finish, ...),
+        # whatever the recorder adds later: what made the data goes with it.
+        settings = {k: v for k, v in meta.items() if k != "episodes"}
+        json.dump({"source": os.path.abspath(data), **settings, "fps": fps,
                    "skipped": [{"index": i, "reason": r} for i, r in skipped],
                    "episodes": sources}, f, indent=2)
     return {"episodes": len(good), "frames": int(ds.meta.total_frames), "skipped": skipped,

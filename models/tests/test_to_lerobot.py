@@ -104,7 +104,10 @@ def test_export_loads_back_in_lerobot_with_the_source_values(recording, tmp_path
     assert len(ds) == EPISODES * STEPS and ds.num_episodes == EPISODES
     assert list(ds.meta.tasks.index) == ["pick up the red cube and place it on the blue pad"]
 
-    origin = json.loads((out / "meta" / "geeco.json").read_text())["episodes"]
+    geeco = json.loads((out / "meta" / "geeco.json").read_text())
+    settings = {k: v for k, v in meta.items() if k != "episodes"}
+    assert {k: geeco[k] for k in settings} == settings, "every recording setting carried"
+    origin = geeco["episodes"]
     by_index = {e["index"]: e for e in meta["episodes"]}
     # Written split by split: train, train, val, test.
     splits = [by_index[o["source_index"]]["split"] for o in origin]
