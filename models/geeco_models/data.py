@@ -7,8 +7,9 @@ once, checks its size against ``bytes`` and its SHA-256 against ``sha256``, pars
 safetensors and checks tensor names, dtypes and shapes. An episode that fails any check is
 reported (``logging.warning`` and ``dataset.skipped``) and skipped, never read silently.
 ``finished_only`` also leaves out (``dataset.unfinished``) every episode whose expert still moves
-the end effector at its last step: its last frame, the training target, shows a push not yet
-ended, where every evaluation target shows a finished one (``train --finished-only``).
+the end effector at its last step: its last frame, the training target, shows a task not yet
+ended, where every evaluation target shows a finished one (``train --finished-only``). An
+on-policy episode carries the target it was given and is always kept.
 
 All episodes of a split are concatenated into flat arrays indexed by a global step index
 (``start[e] + t``): uint8 frames as [N, 3, R, R] (transposed once from the file's HWC), joints,
