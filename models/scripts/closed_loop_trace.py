@@ -81,6 +81,21 @@ def run_trial(sess: ort.InferenceSession, env, split: str, seed: int, index: int
     return out
 
 
+# A failure that ends this many steps or more without a move: the policy thinks it is done.
+HELD_STILL_STEPS = 20
+
+
+def end_distance(r: dict) -> float:
+    """The object's distance to its goal (horizontal, m) at the last step."""
+    return float(np.linalg.norm(r["obj"][-1, :2] - r["goal"][-1, :2]))
+
+
+def still_steps(r: dict) -> int:
+    """How many final steps the policy sent no move."""
+    still = np.abs(r["policy"][:, :3]).max(1) == 0
+    return len(still) if still.all() else int(np.argmin(still[::-1]))
+
+
 def summarise(index: int, r: dict) -> str:
     dist = np.linalg.norm(r["obj"][:, :2] - r["goal"][:, :2], axis=1)
     on = dist < SUCCESS_RADIUS
@@ -98,9 +113,7 @@ def summarise(index: int, r: dict) -> str:
         parts.append(f"policy |move| after: median {np.median(moved):.3f}, max {moved.max():.2f}")
     if not ok:
         # A policy that holds still here thinks it is done (the expert would still move).
-        still = np.abs(r["policy"][:, :3]).max(1) == 0
-        trailing = len(still) if still.all() else int(np.argmin(still[::-1]))
-        parts.append(f"still for its last {trailing} steps")
+        parts.append(f"still for its last {still_steps(r)} steps")
     return "; ".join(parts)
 
 
@@ -126,14 +139,21 @@ def main() -> None:
                          max_episode_steps=a.steps, terminate_on_success=False)
     saved = {}
     wins = 0
+    held = []  # end distances of the failures that end held still
     trials = list(range(-a.trials[0])) if a.trials[0] < 0 else a.trials
     for i in trials:
         r = run_trial(sess, env, a.split, a.seed, i, a.steps, a.deadband)
         print(summarise(i, r), flush=True)
-        wins += bool(r["info"]["is_success"])
+        ok = bool(r["info"]["is_success"])
+        wins += ok
+        if not ok and still_steps(r) >= HELD_STILL_STEPS:
+            held.append(end_distance(r))
         for k in ("policy", "expert", "ee", "obj", "goal"):
             saved[f"{i}_{k}"] = r[k]
     print(f"{wins} of {len(trials)} succeeded")
+    near = sum(d <= 0.10 for d in held)
+    print(f"{len(held)} of {len(trials) - wins} failures end held still for {HELD_STILL_STEPS}+ "
+          f"steps ({near} of them within 10 cm)")
     if a.out:
         np.savez_compressed(a.out, **saved)
 
