@@ -12,7 +12,7 @@ state the policy reached. It prints, per trial, the outcome and where the policy
 from the expert's: the first step the object is within 5 cm of its goal, whether it left
 again, the object's distance to the goal at the end, and the mean |policy - expert| command
 before and after the first success. ``--out`` keeps the per-step arrays (policy and expert
-commands, ee, object, goal) for plots. Closed loop here is the gym's, not the daemon's: the
+commands, ee, object, goal, the other object) for plots. Closed loop here is the gym's, not the daemon's: the
 numbers agree with ``hil_sim eval`` to onnxruntime's rounding, not bit for bit.
 """
 
@@ -51,7 +51,8 @@ def run_trial(sess: ort.InferenceSession, env, split: str, seed: int, index: int
     frames: list[np.ndarray] = []
     h = np.zeros((1, hidden), np.float32)
     c = h.copy()
-    rec = {k: [] for k in ("policy", "expert", "ee", "obj", "goal")}
+    rec = {k: [] for k in ("policy", "expert", "ee", "obj", "goal", "other")}
+    no_other = np.full(3, np.nan)  # scenes with one task object
     for _ in range(steps):
         cur = unit_chw(obs["image"])
         frames = frames[1:] + [cur] if frames else [cur] * k
@@ -75,6 +76,7 @@ def run_trial(sess: ort.InferenceSession, env, split: str, seed: int, index: int
         rec["ee"].append(truth["ee"])
         rec["obj"].append(truth["obj"])
         rec["goal"].append(truth["goal"])
+        rec["other"].append(no_other if truth["other"] is None else truth["other"])
         obs, _, _, _, info = env.step(action)
     out = {k: np.array(v) for k, v in rec.items()}
     out["info"] = info
@@ -83,11 +85,19 @@ def run_trial(sess: ort.InferenceSession, env, split: str, seed: int, index: int
 
 # A failure that ends this many steps or more without a move: the policy thinks it is done.
 HELD_STILL_STEPS = 20
+# A failure that moved the other task object this far touched it.
+OTHER_MOVED = 0.02
 
 
 def end_distance(r: dict) -> float:
     """The object's distance to its goal (horizontal, m) at the last step."""
     return float(np.linalg.norm(r["obj"][-1, :2] - r["goal"][-1, :2]))
+
+
+def other_moved(r: dict) -> float:
+    """How far (horizontal, m) the other task object ended from where it started; NaN where
+    the scene has one. A failure that moved it pushed the wrong cube, or into it."""
+    return float(np.linalg.norm(r["other"][-1, :2] - r["other"][0, :2]))
 
 
 def still_steps(r: dict) -> int:
@@ -114,6 +124,8 @@ def summarise(index: int, r: dict) -> str:
     if not ok:
         # A policy that holds still here thinks it is done (the expert would still move).
         parts.append(f"still for its last {still_steps(r)} steps")
+        if not np.isnan(other_moved(r)):
+            parts.append(f"other cube moved {100 * other_moved(r):.1f} cm")
     return "; ".join(parts)
 
 
@@ -140,6 +152,7 @@ def main() -> None:
     saved = {}
     wins = 0
     held = []  # end distances of the failures that end held still
+    moved_other = 0  # failures that moved the other object (2 cm or more)
     trials = list(range(-a.trials[0])) if a.trials[0] < 0 else a.trials
     for i in trials:
         r = run_trial(sess, env, a.split, a.seed, i, a.steps, a.deadband)
@@ -148,12 +161,14 @@ def main() -> None:
         wins += ok
         if not ok and still_steps(r) >= HELD_STILL_STEPS:
             held.append(end_distance(r))
-        for k in ("policy", "expert", "ee", "obj", "goal"):
+        moved_other += not ok and other_moved(r) >= OTHER_MOVED
+        for k in ("policy", "expert", "ee", "obj", "goal", "other"):
             saved[f"{i}_{k}"] = r[k]
     print(f"{wins} of {len(trials)} succeeded")
     near = sum(d <= 0.10 for d in held)
     print(f"{len(held)} of {len(trials) - wins} failures end held still for {HELD_STILL_STEPS}+ "
-          f"steps ({near} of them within 10 cm)")
+          f"steps ({near} of them within 10 cm); {moved_other} moved the other object "
+          f"{100 * OTHER_MOVED:.0f} cm or more")
     if a.out:
         np.savez_compressed(a.out, **saved)
 

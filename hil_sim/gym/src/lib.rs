@@ -262,11 +262,11 @@ impl NativeEnv {
     }
 
     /// Ground truth of the current state (world frame, m): (grip site, task object, task goal,
-    /// finger openings).
+    /// finger openings, the other task object where the scene has two).
     #[allow(clippy::type_complexity)]
-    fn truth(&self) -> ([f64; 3], [f64; 3], [f64; 3], [f64; 2]) {
+    fn truth(&self) -> ([f64; 3], [f64; 3], [f64; 3], [f64; 2], Option<[f64; 3]>) {
         let t = self.core.sim.truth();
-        (t.ee, t.obj, t.goal, t.finger)
+        (t.ee, t.obj, t.goal, t.finger, t.other)
     }
 
     /// The episode seed of the current episode (its layout and task come from it).

@@ -43,7 +43,8 @@ def test_one_policy_and_one_expert_command_per_step(trace):
     sess = ort.InferenceSession(str(MODEL), providers=["CPUExecutionProvider"])
     r = trace.run_trial(sess, env(4), "val", 7, 0, 4)
     assert r["policy"].shape == r["expert"].shape == (4, 4)
-    assert r["ee"].shape == r["obj"].shape == r["goal"].shape == (4, 3)
+    assert r["ee"].shape == r["obj"].shape == r["goal"].shape == r["other"].shape == (4, 3)
+    assert np.all(np.isfinite(r["other"]))  # a two-cube scene: the other cube is traced
     assert np.all(np.abs(r["policy"][:, :3]) <= 1.0)
     # The expert's first command of a push task heads for the cube: it moves.
     assert np.abs(r["expert"][0, :3]).max() > 0.1

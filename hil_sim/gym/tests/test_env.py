@@ -100,6 +100,19 @@ def test_seeding_follows_eval_split_any():
     env.close()
 
 
+@pytest.mark.parametrize("scenario,objects", [("goal2cube2-push", 2), ("goal1cube1", 1)])
+def test_truth_names_the_other_object_where_there_is_one(scenario, objects):
+    env = geeco_gym.GeecoEnv(scenario, res=64)
+    env.reset(options={"split": "test", "dataset_seed": 7, "index": 0})
+    t = env.truth()
+    if objects == 2:
+        assert t["other"].shape == (3,)
+        assert np.linalg.norm(t["other"][:2] - t["obj"][:2]) > 0.05  # another cube
+    else:
+        assert t["other"] is None
+    env.close()
+
+
 def test_success_terminates_with_reward():
     env = gymnasium.make("geeco/Goal2Cube2Push-v0", res=64)
     env.reset(options={"split": "test", "dataset_seed": 7, "index": 0})

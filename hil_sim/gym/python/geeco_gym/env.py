@@ -212,10 +212,12 @@ class GeecoEnv(gymnasium.Env):
         delta, grip = self._core.expert_action()
         return np.array([*np.clip(delta, -1.0, 1.0), grip], dtype=np.float32)
 
-    def truth(self) -> dict[str, np.ndarray]:
-        """Ground truth of the current state (world frame, m): for analysis, not for a policy."""
-        ee, obj, goal, finger = self._core.truth()
-        return {"ee": np.array(ee), "obj": np.array(obj), "goal": np.array(goal), "finger": np.array(finger)}
+    def truth(self) -> dict[str, np.ndarray | None]:
+        """Ground truth of the current state (world frame, m): for analysis, not for a policy.
+        ``other`` is the centre of the scene's other task object, None where it has one only."""
+        ee, obj, goal, finger, other = self._core.truth()
+        return {"ee": np.array(ee), "obj": np.array(obj), "goal": np.array(goal),
+                "finger": np.array(finger), "other": None if other is None else np.array(other)}
 
     # --- internals ---------------------------------------------------------------------------
 
