@@ -11,9 +11,11 @@ deadband), and at every step also asks the relabelling expert what it would comm
 state the policy reached. It prints, per trial, the outcome and where the policy's path parts
 from the expert's: the first step the object is within 5 cm of its goal, whether it left
 again, the object's distance to the goal at the end, and the mean |policy - expert| command
-before and after the first success. ``--out`` keeps the per-step arrays (policy and expert
-commands, ee, object, goal, the other object) for plots. Closed loop here is the gym's, not the daemon's: the
-numbers agree with ``hil_sim eval`` to onnxruntime's rounding, not bit for bit.
+before and after the first success; for a failure, how many final steps it held still and how
+far the other cube moved, and a closing line counts both. ``--out`` keeps the per-step arrays
+(policy and expert commands, ee, object, goal, the other object) for plots. Closed loop here
+is the gym's, not the daemon's: the numbers agree with ``hil_sim eval`` to onnxruntime's
+rounding, not bit for bit.
 """
 
 from __future__ import annotations
