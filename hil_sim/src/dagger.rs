@@ -127,7 +127,7 @@ impl Collector {
             let mut data = EpisodeData::with_capacity(v.steps as usize, v.res);
             data.target = Some(v.target.to_vec());
             self.episode = Some(Episode {
-                expert: Expert::relabelling(&kit(self.scenario)),
+                expert: Expert::new(&kit(self.scenario)),
                 data,
                 executed: Vec::with_capacity(v.steps as usize),
                 rng: SplitMix64::new(derive_seed(v.spec.seed, &[MIXTURE_STREAM])),

@@ -589,7 +589,7 @@ fn collect_stores_on_policy_states_with_the_relabelling_experts_labels() {
             entry.seed,
             entry.task,
         ));
-        let mut expert = Expert::relabelling(sim.kit());
+        let mut expert = Expert::new(sim.kit());
         for (t, ran) in executed.iter().enumerate().take(ep.steps) {
             let truth = sim.truth();
             assert_eq!(ep.ee[t], truth.ee.map(|x| x as f32), "state at step {t}");

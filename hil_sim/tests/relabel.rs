@@ -62,7 +62,7 @@ fn handed_over(sim: &mut Sim, spec: &EpisodeSpec, poor: Poor, hand_over: u32) ->
     if !(inside(obj[0], SPAWN_X) && inside(obj[1], SPAWN_Y) && obj[2] > TABLE_Z) {
         return None;
     }
-    let mut expert = Expert::relabelling(sim.kit());
+    let mut expert = Expert::new(sim.kit());
     for _ in hand_over..STEPS {
         let t = sim.truth();
         metrics.update(&t);
@@ -133,7 +133,7 @@ fn relabelling_the_experts_own_states_gives_its_own_commands() {
             let spec = EpisodeSpec::from_seed(scenario, derive_seed(5, &[k]));
             sim.reset(&spec);
             let mut expert = Expert::new(sim.kit());
-            let mut relabeller = Expert::relabelling(sim.kit());
+            let mut relabeller = Expert::new(sim.kit());
             let mut metrics = MetricTracker::default();
             for step in 0..100 {
                 let t = sim.truth();
@@ -187,7 +187,7 @@ fn closing_anywhere_in_the_grasp_region_holds() {
                     sim.step(&toward(target, t.ee, Gripper::Open));
                 }
             }
-            let mut expert = Expert::relabelling(sim.kit());
+            let mut expert = Expert::new(sim.kit());
             let mut metrics = MetricTracker::default();
             let first = expert.relabel(&sim.truth());
             assert_eq!(
@@ -228,7 +228,7 @@ fn relabelling_keeps_an_off_centre_grasp_closed() {
         gripper: [1.25, 0.75, TABLE_Z + 0.25],
         other: None,
     };
-    let mut expert = Expert::relabelling(sim.kit());
+    let mut expert = Expert::new(sim.kit());
     let a = expert.relabel(&held);
     assert_eq!(expert.phase_name(), "carry");
     assert_ne!(a.grip, Gripper::Open, "{a:?}");
@@ -238,7 +238,7 @@ fn relabelling_keeps_an_off_centre_grasp_closed() {
         ee: [1.25, 0.75, TABLE_Z + 0.025],
         ..held
     };
-    let mut expert = Expert::relabelling(sim.kit());
+    let mut expert = Expert::new(sim.kit());
     let a = expert.relabel(&resting);
     assert_eq!(expert.phase_name(), "approach");
     assert_eq!(a.grip, Gripper::Open);
@@ -259,7 +259,7 @@ fn relabelling_descends_onto_a_cube_hovered_over() {
         gripper: [1.25, 0.75, TABLE_Z + 0.18],
         other: None,
     };
-    let mut expert = Expert::relabelling(sim.kit());
+    let mut expert = Expert::new(sim.kit());
     let a = expert.relabel(&hover);
     assert_eq!(expert.phase_name(), "descend");
     assert!(a.delta[2] < 0.0 && a.delta[0] < 0.0, "{a:?}");

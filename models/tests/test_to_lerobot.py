@@ -49,7 +49,7 @@ def recording(tmp_path_factory):
     run = subprocess.run(
         [hil_sim, "record", "--scenario", "goal1cube1", "--episodes", str(EPISODES),
          "--res", str(RES), "--steps", str(STEPS), "--seed", "3", "--noise", "0.5",
-         "--noise-rate", "0.5", "--out", str(out), "--quiet"],
+         "--noise-rate", "0.5", "--backdrop", "random-stripes", "--out", str(out), "--quiet"],
         cwd=REPO, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stdout + run.stderr
     return str(out)
@@ -106,6 +106,7 @@ def test_export_loads_back_in_lerobot_with_the_source_values(recording, tmp_path
 
     geeco = json.loads((out / "meta" / "geeco.json").read_text())
     settings = {k: v for k, v in meta.items() if k != "episodes"}
+    assert "backdrop" in settings  # one the exporter used to drop
     assert {k: geeco[k] for k in settings} == settings, "every recording setting carried"
     origin = geeco["episodes"]
     by_index = {e["index"]: e for e in meta["episodes"]}

@@ -94,7 +94,7 @@ impl Core {
             spec,
             target,
             metrics,
-            expert: Expert::relabelling(self.sim.kit()),
+            expert: Expert::new(self.sim.kit()),
             steps: 0,
         });
         Ok(())

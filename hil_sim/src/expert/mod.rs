@@ -97,14 +97,6 @@ impl Expert {
         }
     }
 
-    /// The expert for [`Expert::relabel`]. A pushing one takes a leg up again by the redo
-    /// rule in `act` too (`PushFinish::RedoLegs`): with `Hold`, the step on which it ends its
-    /// last leg with the other axis still off would be labelled "hold still" once, before the
-    /// next step's re-derived phase takes that leg up.
-    pub fn relabelling(kit: &Kit) -> Self {
-        Self::new(kit).finishing(PushFinish::RedoLegs)
-    }
-
     /// The same expert, finishing a push as `finish` says.
     pub fn finishing(self, finish: PushFinish) -> Self {
         match self {
@@ -124,8 +116,7 @@ impl Expert {
     /// The command for the current state when that state may be anyone's (a learned
     /// policy's, in on-policy relabelling as in DAgger, Ross et al. 2011): the phase is first
     /// re-derived from ground truth, then the expert acts as usual. From the expert's own
-    /// states this gives the same commands as [`Expert::act`]. Build it with
-    /// [`Expert::relabelling`].
+    /// states this gives the same commands as [`Expert::act`].
     pub fn relabel(&mut self, t: &Truth) -> Action {
         match self {
             Expert::PickPlace(e) => e.resync(t),

@@ -141,7 +141,12 @@ impl Push {
     /// else the expert goes to the phase that state belongs to: pushing if lined up, lining up
     /// from above if the gripper is high, otherwise up first (a sideways move at pushing
     /// height could sweep the object or the other one).
+    ///
+    /// Relabelling takes a leg up again past `REDO_TOL` (below), so from here on `act` does
+    /// too (`RedoLegs`): with `Hold`, the step that ends the last leg with the other axis
+    /// still off would be labelled "hold still" once before the next step took that leg up.
     pub fn resync(&mut self, t: &Truth) {
+        self.finish = PushFinish::RedoLegs;
         if self.phase == Phase::Plan {
             return;
         }
@@ -373,7 +378,7 @@ mod tests {
     }
 
     #[test]
-    fn the_last_leg_ending_with_the_first_axis_off_takes_it_up_at_once_when_redoing() {
+    fn the_last_leg_ending_with_the_first_axis_off_is_taken_up_at_once_when_relabelling() {
         // Pushing along y (the second leg), the cube level with the goal along y and 4 cm off
         // along x: this step ends the leg.
         let (_, mut t) = done_with_cube_off(0.04, PushFinish::Hold);
@@ -386,10 +391,13 @@ mod tests {
         let mut hold = pushing(PushFinish::Hold);
         assert_eq!(hold.act(&t).delta, [0.0; 3]);
         assert_eq!(hold.phase_name(), "done");
-        let mut redo = pushing(PushFinish::RedoLegs);
-        let a = redo.act(&t);
+        // Relabelling (resync, then act) an expert built to hold: no "hold still" label.
+        let mut relabelled = pushing(PushFinish::Hold);
+        relabelled.resync(&t);
+        assert_eq!(relabelled.phase_name(), "push", "the push was under way: kept");
+        let a = relabelled.act(&t);
         assert_ne!(a.delta, [0.0; 3], "{a:?}");
-        assert_eq!(redo.phase_name(), "retreat");
+        assert_eq!(relabelled.phase_name(), "retreat");
     }
 
     #[test]
