@@ -135,6 +135,11 @@ impl Controller {
         self.res
     }
 
+    /// The camera view the policy expects, announced to the robot in every heartbeat.
+    pub fn view(&self) -> crate::msg::View {
+        self.policy.view()
+    }
+
     pub fn episode(&self) -> Option<u64> {
         self.episode
     }

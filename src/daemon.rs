@@ -182,10 +182,11 @@ impl Daemon {
         let policy = Policy::load_with(&cfg.model.path, &cfg.model.engine)?;
         let meta = policy.meta().clone();
         log::info!(
-            "model {}: {} at {} px, K = {}, hidden {}, trained {} steps on {}",
+            "model {}: {} at {} px ({} view), K = {}, hidden {}, trained {} steps on {}",
             meta.path,
             meta.variant,
             meta.res,
+            meta.view,
             meta.k,
             meta.hidden,
             meta.train_steps,
@@ -553,7 +554,7 @@ impl Daemon {
             self.stats.deadline_misses,
             self.stats.stale_frames,
         );
-        let (rejected, res) = (self.rejected.total(), self.ctl.res());
+        let (rejected, res, view) = (self.rejected.total(), self.ctl.res(), self.ctl.view());
         let sent = self.ports.status.publish_with(|s| {
             s.episode = episode;
             s.ticks = ticks;
@@ -565,6 +566,7 @@ impl Daemon {
             s.priority = granted.priority;
             s.cpu = granted.cpu;
             s.res = res;
+            s.view = view as u16;
         });
         if let Err(error) = sent {
             self.counters.publish_errors += 1;

@@ -16,8 +16,8 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// `"GECO"` in little-endian: first field of every message.
 pub const MAGIC: u32 = u32::from_le_bytes(*b"GECO");
-/// Bumped whenever any message layout below changes.
-pub const VERSION: u16 = 1;
+/// Bumped whenever any message layout or field meaning below changes (2: `ControllerStatus::view`).
+pub const VERSION: u16 = 2;
 /// Largest camera resolution a message can carry (the paper's 256 x 256).
 pub const MAX_RES: usize = 256;
 /// Bytes of the largest RGB frame (HWC, u8).
@@ -158,6 +158,48 @@ impl Scenario {
 }
 
 impl fmt::Display for Scenario {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Which camera view the frames show: the policy was trained on one, and the robot must render
+/// (or crop) the same. The controller announces its model's in every [`ControllerStatus`].
+#[repr(u16)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum View {
+    /// The paper's camera: the whole table, the robot and the wall behind it.
+    #[default]
+    Paper = 0,
+    /// The same camera narrowed onto the workspace (the spawn area and the arm's reach above
+    /// it), so a pixel of the task spans about two thirds of the paper view's.
+    Workspace = 1,
+}
+
+impl View {
+    pub const ALL: [View; 2] = [View::Paper, View::Workspace];
+
+    /// The name used on command lines, in model metadata (`geeco.view`) and in `meta.json`.
+    pub const fn name(self) -> &'static str {
+        match self {
+            View::Paper => "paper",
+            View::Workspace => "workspace",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|v| v.name() == name)
+    }
+
+    pub fn from_u16(v: u16) -> Option<Self> {
+        Self::ALL.into_iter().find(|x| *x as u16 == v)
+    }
+}
+
+impl fmt::Display for View {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.name())
     }
@@ -403,7 +445,7 @@ pub mod granted {
 /// Controller heartbeat and counters, controller -> robot and monitors.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("geeco::ControllerStatus@1")]
+#[type_name("geeco::ControllerStatus@2")]
 pub struct ControllerStatus {
     pub header: MsgHeader,
     pub episode: u64,
@@ -421,7 +463,8 @@ pub struct ControllerStatus {
     pub cpu: i32,
     /// Model resolution, so the robot can check it renders what the controller expects.
     pub res: u16,
-    pub _pad0: u16,
+    /// The model's camera [`View`] (`View as u16`), for the same check.
+    pub view: u16,
     pub _pad1: u32,
 }
 
@@ -671,6 +714,7 @@ mod tests {
         assert_eq!(offset_of!(Task, target_rgb), 56);
         assert_eq!(size_of::<Task>(), 56 + MAX_RGB_BYTES);
         assert_eq!(size_of::<EpisodeStatus>(), 64);
+        assert_eq!(offset_of!(ControllerStatus, view), 82);
         assert_eq!(size_of::<ControllerStatus>(), 88);
         for align in [
             align_of::<Observation>(),
@@ -689,6 +733,17 @@ mod tests {
         obs.header = MsgHeader::new(KIND_OBSERVATION, 1, 0);
         obs.res = 64;
         obs
+    }
+
+    #[test]
+    fn views_round_trip_by_name_and_number_and_zero_is_the_paper_view() {
+        for v in View::ALL {
+            assert_eq!(View::from_name(v.name()), Some(v));
+            assert_eq!(View::from_u16(v as u16), Some(v));
+        }
+        assert_eq!(View::from_u16(0), Some(View::Paper));
+        assert_eq!(View::from_u16(2), None);
+        assert_eq!(View::from_name("zoom"), None);
     }
 
     #[test]

@@ -18,7 +18,7 @@ use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::SimpleState;
 
 use crate::engine::Engine;
-use crate::msg::{Gripper, N_JOINTS};
+use crate::msg::{Gripper, View, N_JOINTS};
 
 /// The four network signatures the runtime knows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -136,6 +136,8 @@ pub struct ModelMeta {
     pub train_steps: String,
     pub commit: String,
     pub aux_frame: String,
+    /// The camera view the model was trained on (`geeco.view`; the paper's when absent).
+    pub view: View,
     /// The model's own deadband (`geeco.deadband`, command units; 0 when the model has none):
     /// the one it was selected with (docs/contracts.md §2).
     pub deadband: f32,
@@ -364,6 +366,15 @@ impl Policy {
             });
         }
 
+        let view = match props.get("geeco.view") {
+            None => View::Paper,
+            Some(found) => View::from_name(found).ok_or_else(|| ModelError::BadMetadata {
+                path: p.clone(),
+                key: "geeco.view",
+                found: found.clone(),
+                expected: "paper or workspace",
+            })?,
+        };
         let deadband = match props.get("geeco.deadband") {
             None => 0.0,
             Some(found) => found
@@ -490,6 +501,7 @@ impl Policy {
             train_steps: text("geeco.train_steps"),
             commit: text("geeco.commit"),
             aux_frame: text("geeco.aux_frame"),
+            view,
             deadband,
             path: p,
         };
@@ -533,6 +545,10 @@ impl Policy {
 
     pub fn res(&self) -> usize {
         self.meta.res
+    }
+
+    pub fn view(&self) -> View {
+        self.meta.view
     }
 
     /// Zeroes the LSTM state: called when a new task starts.

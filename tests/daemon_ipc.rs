@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use geeco::clock::mono_ns;
 use geeco::ipc::{Bus, RobotPorts, ServiceNames};
 use geeco::msg::{
-    cmd_flags, controller_state, Command, MsgHeader, Observation, Scenario, KIND_OBSERVATION,
+    cmd_flags, controller_state, Command, MsgHeader, Observation, Scenario, View, KIND_OBSERVATION,
     MAGIC, VERSION,
 };
 
@@ -106,6 +106,9 @@ fn wait_for<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T>
 fn wait_state(ports: &RobotPorts, state: u32, daemon: &Daemon) {
     wait_for(Duration::from_secs(60), || {
         let s = ports.controller_status.receive()?;
+        // Every heartbeat names the model's resolution and camera view (the tiny model's:
+        // the paper's), which the robot checks against what it renders.
+        assert_eq!((s.res, s.view), (RES, View::Paper as u16));
         (s.state == state).then_some(())
     })
     .unwrap_or_else(|| {

@@ -4,6 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
+use geeco::msg::View;
 use geeco::policy::Policy;
 use prost::Message;
 use tract_onnx::pb::{ModelProto, StringStringEntryProto};
@@ -75,6 +76,26 @@ fn a_deadband_outside_0_to_1_is_refused_and_one_inside_is_the_models() {
     // The committed model has none: off.
     let plain = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tiny_geeco-f.onnx");
     assert_eq!(Policy::load(&plain).unwrap().meta().deadband, 0.0);
+}
+
+#[test]
+fn an_unknown_view_is_refused_and_a_known_one_is_the_models() {
+    let mut m = tiny();
+    set_meta(&mut m, "geeco.view", "zoom");
+    assert_mentions(
+        &load_broken("view", &m),
+        &["'geeco.view'", "'zoom'", "paper or workspace"],
+    );
+    let mut m = tiny();
+    set_meta(&mut m, "geeco.view", "workspace");
+    let dir = std::env::temp_dir().join(format!("geeco-model-view-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("view.onnx");
+    std::fs::write(&path, m.encode_to_vec()).unwrap();
+    assert_eq!(Policy::load(&path).unwrap().view(), View::Workspace);
+    // The committed model has none: the paper's camera.
+    let plain = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tiny_geeco-f.onnx");
+    assert_eq!(Policy::load(&plain).unwrap().view(), View::Paper);
 }
 
 #[test]

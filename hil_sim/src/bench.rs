@@ -74,6 +74,7 @@ pub fn recorder_throughput(
         noise: ActionNoise::NONE,
         backdrop: None,
         push_finish: crate::expert::PushFinish::Hold,
+        view: crate::scenario::View::Paper,
         out: out.clone(),
         progress: false,
     };

@@ -20,7 +20,7 @@ use crate::expert::Expert;
 use crate::noise::ActionNoise;
 use crate::recorder::{store_episode, DatasetSlot};
 use crate::rng::{derive_seed, SplitMix64};
-use crate::scenario::{kit, Scenario};
+use crate::scenario::{kit, Scenario, View};
 use crate::server::{ServedEpisode, StepView};
 
 /// Stream of the per-episode mixture draws (apart from every other use of the episode seed).
@@ -35,6 +35,9 @@ pub struct Collect {
     pub beta: f64,
     /// Training layouts to pass over first (a later iteration can visit new ones).
     pub first: u32,
+    /// The policy's camera view (the frames are rendered as the daemon announces; another
+    /// one is refused).
+    pub view: View,
 }
 
 impl Collect {
@@ -69,8 +72,8 @@ pub struct Collector {
     beta: f64,
     meta: Meta,
     episode: Option<Episode>,
-    /// The frame size seen, if it disagrees with a resumed folder's.
-    wrong_res: Option<usize>,
+    /// The frame size and view served, if they disagree with the folder's.
+    wrong_frames: Option<(usize, View)>,
 }
 
 impl Collector {
@@ -94,6 +97,7 @@ impl Collector {
         }
         let bytes = std::fs::read(model).map_err(io_err(model))?;
         let mut fresh = Meta::new(scenario.name(), res, steps, seed, ActionNoise::NONE);
+        fresh.view = c.view;
         fresh.on_policy = Some(OnPolicy {
             model: model.display().to_string(),
             model_sha256: sha256_hex(&bytes),
@@ -108,7 +112,7 @@ impl Collector {
             beta: c.beta,
             meta,
             episode: None,
-            wrong_res: None,
+            wrong_frames: None,
         })
     }
 
@@ -119,8 +123,8 @@ impl Collector {
 
     /// A served state: starts the episode at its first step, labels the state.
     pub fn step(&mut self, v: &StepView) {
-        if v.res != self.meta.res {
-            self.wrong_res = Some(v.res);
+        if (v.res, v.view) != (self.meta.res, self.meta.view) {
+            self.wrong_frames = Some((v.res, v.view));
             return;
         }
         if v.step == 0 {
@@ -158,11 +162,11 @@ impl Collector {
     /// The episode of `slot` ended: stored if it ran every step, dropped (and logged) if it
     /// was aborted.
     pub fn finish(&mut self, slot: &DatasetSlot, e: &ServedEpisode) -> Result<(), DatasetError> {
-        if let Some(res) = self.wrong_res {
+        if let Some((res, view)) = self.wrong_frames {
             return Err(DatasetError::Mismatch {
                 dir: self.out.clone(),
-                expected: format!("{} px frames", self.meta.res),
-                found: format!("{res} px frames from the controller"),
+                expected: format!("{} px frames of the {} view", self.meta.res, self.meta.view),
+                found: format!("{res} px frames of the {view} view from the controller"),
             });
         }
         let Some(ep) = self.episode.take() else {

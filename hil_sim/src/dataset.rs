@@ -16,7 +16,7 @@ use crate::control::Action;
 use crate::expert::PushFinish;
 use crate::layout::TaskSpec;
 use crate::noise::ActionNoise;
-use crate::scenario::Backdrop;
+use crate::scenario::{Backdrop, View};
 use crate::sim::Truth;
 
 pub const FORMAT: &str = "geeco-demos";
@@ -175,6 +175,10 @@ pub struct Meta {
     /// every dataset recorded before the choice existed.
     #[serde(default, skip_serializing_if = "is_hold")]
     pub push_finish: PushFinish,
+    /// The camera view of the frames; absent for the paper's, as in every dataset recorded
+    /// before the choice existed.
+    #[serde(default, skip_serializing_if = "is_paper")]
+    pub view: View,
     pub episodes: Vec<EpisodeEntry>,
 }
 
@@ -194,6 +198,10 @@ fn is_hold(finish: &PushFinish) -> bool {
     *finish == PushFinish::Hold
 }
 
+fn is_paper(view: &View) -> bool {
+    *view == View::Paper
+}
+
 impl Meta {
     pub fn new(scenario: &str, res: usize, steps: u32, seed: u64, noise: ActionNoise) -> Self {
         Self {
@@ -208,11 +216,12 @@ impl Meta {
             on_policy: None,
             backdrop: None,
             push_finish: PushFinish::Hold,
+            view: View::Paper,
             episodes: Vec::new(),
         }
     }
 
-    /// "scenario S, R px, T steps, seed X, noise N[, source][, backdrop][, push finish F]":
+    /// "scenario S, R px, T steps, seed X, noise N[, source][, backdrop][, push finish F][, view V]":
     /// what must match to resume into a folder.
     pub fn identity(&self) -> String {
         let source = match &self.on_policy {
@@ -227,8 +236,12 @@ impl Meta {
             PushFinish::Hold => "",
             PushFinish::RedoLegs => ", push finish redo-legs",
         };
+        let view = match self.view {
+            View::Paper => String::new(),
+            v => format!(", view {v}"),
+        };
         format!(
-            "scenario {}, {} px, {} steps, seed {}, noise sigma {} rate {} contact sigma {}{source}{backdrop}{finish}",
+            "scenario {}, {} px, {} steps, seed {}, noise sigma {} rate {} contact sigma {}{source}{backdrop}{finish}{view}",
             self.scenario,
             self.res,
             self.steps,

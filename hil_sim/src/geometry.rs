@@ -90,5 +90,10 @@ pub const START_JITTER: f64 = 0.02;
 pub const CAMERA_POS: [f64; 3] = [3.19, 0.744, 1.40];
 pub const CAMERA_EULER: [f64; 3] = [0.0, 1.1, 1.57];
 pub const CAMERA_FOVY_DEG: f64 = 43.3;
+/// The same camera narrowed onto the workspace (`View::Workspace`, docs/scene.md, Camera views):
+/// the spawn area with the pushing line-up's 10 cm margin spans the frame's width, and the
+/// pushing start pose stays in the top quarter; a pixel at the table's centre spans 1.8 cm at
+/// 64 px instead of 2.6.
+pub const WORKSPACE_CAMERA_FOVY_DEG: f64 = 30.0;
 /// Largest frame we render (the wire format's largest); MuJoCo's offscreen buffer is sized to it.
 pub use geeco::msg::MAX_RES;

@@ -20,7 +20,7 @@ use hil_sim::metrics::{Report, Tally};
 use hil_sim::noise::ActionNoise;
 use hil_sim::output::{write_json, write_png};
 use hil_sim::recorder::{record, RecordConfig};
-use hil_sim::scenario::{parse_scenario, Backdrop, Scenario};
+use hil_sim::scenario::{kit, parse_scenario, parse_view, Backdrop, Kit, Scenario, View};
 use hil_sim::server::{
     random_specs, serve, Mode, ServeConfig, COMMAND_TIMEOUT_MS, HEARTBEAT_TIMEOUT_MS, STOP_AFTER_MS,
 };
@@ -111,6 +111,12 @@ enum Command {
         /// whose axis has come more than 2.5 cm off the goal (docs/expert_and_metrics.md).
         #[arg(long, value_enum, default_value_t = PushFinish::Hold)]
         push_finish: PushFinish,
+        /// Camera view: `paper` (the paper's camera, every shipped model's), or `workspace`
+        /// (the same camera narrowed onto the spawn area, 1.8 cm per pixel at the table's
+        /// centre at 64 px instead of 2.6; docs/scene.md, Camera views). A model trained on
+        /// it carries `geeco.view`, and `eval` renders what the controller announces.
+        #[arg(long, default_value = "paper", value_parser = parse_view)]
+        view: View,
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
@@ -138,6 +144,9 @@ enum Command {
         /// Another backdrop than the scenario's, as `record --backdrop`.
         #[arg(long, value_enum)]
         backdrop: Option<Backdrop>,
+        /// Camera view, as `record --view`.
+        #[arg(long, default_value = "paper", value_parser = parse_view)]
+        view: View,
         /// PNG file to write.
         #[arg(long)]
         out: PathBuf,
@@ -209,6 +218,9 @@ enum Command {
         /// different one is refused).
         #[arg(long, default_value = "64", value_parser = parse_res)]
         res: usize,
+        /// Its camera view (`geeco.view`; as for the resolution, another one is refused).
+        #[arg(long, default_value = "paper", value_parser = parse_view)]
+        view: View,
         /// Scenario of the expert dataset.
         #[arg(long, value_parser = parse_scenario)]
         scenario: Scenario,
@@ -282,12 +294,18 @@ fn run_snapshot(
     res: usize,
     steps: u32,
     backdrop: Option<Backdrop>,
+    view: View,
     out: PathBuf,
 ) -> Result<()> {
-    let mut sim = match backdrop {
-        Some(b) => Sim::with_backdrop(scenario, b)?,
-        None => Sim::new(scenario)?,
-    };
+    let scene = kit(scenario);
+    let mut sim = Sim::with_kit(
+        scenario,
+        Kit {
+            backdrop: backdrop.unwrap_or(scene.backdrop),
+            view,
+            ..scene
+        },
+    )?;
     sim.reset(&EpisodeSpec::from_seed(scenario, seed));
     let mut expert = Expert::new(sim.kit());
     for _ in 0..steps {
@@ -370,6 +388,7 @@ fn run(cli: Cli) -> Result<bool> {
             contact_noise,
             backdrop,
             push_finish,
+            view,
             quiet,
         } => {
             let cfg = RecordConfig {
@@ -381,6 +400,7 @@ fn run(cli: Cli) -> Result<bool> {
                 noise: ActionNoise::new(noise, noise_rate)?.with_contact(contact_noise)?,
                 backdrop,
                 push_finish,
+                view,
                 out,
                 progress: !quiet,
             };
@@ -403,8 +423,9 @@ fn run(cli: Cli) -> Result<bool> {
             res,
             steps,
             backdrop,
+            view,
             out,
-        } => run_snapshot(scenario, seed, res, steps, backdrop, out)?,
+        } => run_snapshot(scenario, seed, res, steps, backdrop, view, out)?,
         Command::Bench {
             scenario,
             frames,
@@ -456,6 +477,7 @@ fn run(cli: Cli) -> Result<bool> {
         Command::Collect {
             model,
             res,
+            view,
             scenario,
             episodes,
             seed,
@@ -485,7 +507,15 @@ fn run(cli: Cli) -> Result<bool> {
                 command_timeout_ms: COMMAND_TIMEOUT_MS,
                 heartbeat_timeout_ms: HEARTBEAT_TIMEOUT_MS,
                 shard: None,
-                collect: Some((Collect { out, beta, first }, res)),
+                collect: Some((
+                    Collect {
+                        out,
+                        beta,
+                        first,
+                        view,
+                    },
+                    res,
+                )),
             };
             return run_eval(&args);
         }

@@ -28,7 +28,7 @@ use crate::layout::{EpisodeSpec, TaskSpec};
 use crate::metrics::EpisodeResult;
 use crate::noise::ActionNoise;
 use crate::rng::derive_seed;
-use crate::scenario::{kit, Backdrop, Scenario};
+use crate::scenario::{kit, Backdrop, Kit, Scenario, View};
 use crate::sim::{Sim, SimError};
 
 /// Why a recording stopped: the scene or renderer, or the dataset folder.
@@ -61,6 +61,8 @@ pub struct RecordConfig {
     pub backdrop: Option<Backdrop>,
     /// How the pushing expert ends an episode.
     pub push_finish: PushFinish,
+    /// The camera's view.
+    pub view: View,
     pub out: PathBuf,
     /// Draw a progress bar on stderr (when it is a terminal).
     pub progress: bool,
@@ -204,6 +206,7 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordSummary> {
     let fresh = Meta {
         backdrop: cfg.backdrop,
         push_finish: cfg.push_finish,
+        view: cfg.view,
         ..Meta::new(cfg.scenario.name(), cfg.res, cfg.steps, cfg.seed, cfg.noise)
     };
     let mut meta = Meta::resume_or(&cfg.out, fresh)?;
@@ -243,8 +246,16 @@ pub fn record(cfg: &RecordConfig) -> Result<RecordSummary> {
         .count() as u64;
     bar.set_position(summary.kept);
 
-    let backdrop = cfg.backdrop.unwrap_or(kit(cfg.scenario).backdrop);
-    let mut sim = Sim::with_backdrop(cfg.scenario, backdrop)?;
+    let scene = kit(cfg.scenario);
+    let backdrop = cfg.backdrop.unwrap_or(scene.backdrop);
+    let mut sim = Sim::with_kit(
+        cfg.scenario,
+        Kit {
+            backdrop,
+            view: cfg.view,
+            ..scene
+        },
+    )?;
     let mut cam = Camera::new(&sim, cfg.res)?;
     for index in (0..cfg.episodes).filter(|i| !present.contains_key(i)) {
         let slot = DatasetSlot::of(cfg.scenario, index);

@@ -1,7 +1,7 @@
 //! What each scenario puts on the table. The scenario ids themselves are the controller's
 //! ([`geeco::msg::Scenario`]), so both processes name scenes the same way.
 
-pub use geeco::msg::Scenario;
+pub use geeco::msg::{Scenario, View};
 
 use crate::geometry::*;
 
@@ -124,6 +124,8 @@ pub struct Kit {
     /// Extra random distractors on the table (FG:Clutter).
     pub clutter: bool,
     pub backdrop: Backdrop,
+    /// The camera's view (every scenario's is the paper's; a recording may ask for another).
+    pub view: View,
     pub skill: Skill,
 }
 
@@ -135,6 +137,7 @@ pub const fn kit(s: Scenario) -> Kit {
         count: 2,
         clutter: false,
         backdrop: Backdrop::Wall,
+        view: View::Paper,
         skill: Skill::PickPlace,
     };
     match s {
@@ -164,6 +167,14 @@ pub const fn kit(s: Scenario) -> Kit {
             ..base
         },
     }
+}
+
+/// Parses a camera view name for clap, listing the valid names on error.
+pub fn parse_view(name: &str) -> Result<View, String> {
+    View::from_name(name).ok_or_else(|| {
+        let names: Vec<&str> = View::ALL.iter().map(|v| v.name()).collect();
+        format!("unknown view '{name}'; one of: {}", names.join(", "))
+    })
 }
 
 /// Parses a scenario name for clap, listing the valid names on error.

@@ -328,15 +328,12 @@ pub struct Sim {
 impl Sim {
     /// Compiles the scenario's scene. Allocates; do it once per process.
     pub fn new(scenario: Scenario) -> Result<Self> {
-        Self::with_backdrop(scenario, kit(scenario).backdrop)
+        Self::with_kit(scenario, kit(scenario))
     }
 
-    /// The scenario's scene with another backdrop (a randomised recording).
-    pub fn with_backdrop(scenario: Scenario, backdrop: Backdrop) -> Result<Self> {
-        let kit = Kit {
-            backdrop,
-            ..kit(scenario)
-        };
+    /// The scenario's scene with another backdrop or camera view (`Kit { backdrop, view,
+    /// ..kit(scenario) }`): a randomised recording, a workspace-view model's evaluation.
+    pub fn with_kit(scenario: Scenario, kit: Kit) -> Result<Self> {
         let model = MjModel::from_xml_string(&mjcf_with(scenario, &kit)).map_err(|source| {
             SimError::Model {
                 scenario: scenario.name(),

@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use hil_sim::dataset::{read_episode, verify, DatasetError, Meta, Split};
 use hil_sim::recorder::{record, RecordConfig};
-use hil_sim::scenario::{Backdrop, Scenario};
+use hil_sim::scenario::{Backdrop, Scenario, View};
 
 fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("hil_sim_test_{name}_{}", std::process::id()));
@@ -22,6 +22,7 @@ fn config(out: &Path, episodes: u64) -> RecordConfig {
         noise: hil_sim::noise::ActionNoise::NONE,
         backdrop: None,
         push_finish: hil_sim::expert::PushFinish::Hold,
+        view: View::Paper,
         out: out.to_path_buf(),
         progress: false,
     }
@@ -194,6 +195,37 @@ fn the_push_finish_is_stored_and_must_match_to_resume() {
     assert!(err.contains("pushing scenarios only"), "{err}");
     assert!(!pick.join("meta.json").exists());
     let _ = std::fs::remove_dir_all(&pick);
+}
+
+/// The workspace view keeps the scenario's layouts, tasks and labels: only the picture changes,
+/// meta.json says so, and a resume must name it.
+#[test]
+fn the_workspace_view_changes_the_frames_not_the_labels_and_must_match_to_resume() {
+    let (paper, close) = (temp_dir("view-paper"), temp_dir("view-workspace"));
+    let with = |dir: &Path, view| RecordConfig {
+        res: 64,
+        steps: 20,
+        view,
+        ..config(dir, 1)
+    };
+    record(&with(&paper, View::Paper)).unwrap();
+    record(&with(&close, View::Workspace)).unwrap();
+    let (mp, mw) = (Meta::load(&paper).unwrap(), Meta::load(&close).unwrap());
+    assert_eq!((mp.view, mw.view), (View::Paper, View::Workspace));
+    let text = std::fs::read_to_string(close.join("meta.json")).unwrap();
+    assert!(text.contains("\"view\": \"workspace\""), "{text}");
+    let (a, b) = (
+        read_episode(&paper, &mp, &mp.episodes[0]).unwrap(),
+        read_episode(&close, &mw, &mw.episodes[0]).unwrap(),
+    );
+    assert_eq!(a.cmd, b.cmd, "the same expert commands");
+    assert_eq!(a.obj, b.obj, "the same physics");
+    assert_ne!(a.rgb, b.rgb, "another picture");
+    let err = record(&with(&close, View::Paper)).unwrap_err().to_string();
+    assert!(err.contains("view workspace"), "{err}");
+    for dir in [paper, close] {
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
 
 /// A randomised backdrop keeps the scenario's layouts, tasks and labels; only the picture

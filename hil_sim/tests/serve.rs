@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use geeco::ipc::{Bus, ControllerPorts, ServiceNames};
 use geeco::msg::{controller_state, episode_state, Command};
-use hil_sim::scenario::Scenario;
+use hil_sim::scenario::{Scenario, View};
 use hil_sim::server::{random_specs, serve, Mode, ServeConfig, ServeSummary};
 
 const RES: usize = 16;
@@ -37,31 +37,40 @@ struct Seen {
 }
 
 fn heartbeat(ports: &mut ControllerPorts, episode: u64) {
+    heartbeat_as(ports, episode, View::Paper);
+}
+
+fn heartbeat_as(ports: &mut ControllerPorts, episode: u64, view: View) {
     ports
         .status
         .publish_with(|s| {
             s.episode = episode;
             s.state = controller_state::RUNNING;
             s.res = RES as u16;
+            s.view = view as u16;
         })
         .unwrap();
 }
 
 /// Plays the controller: heartbeats, answers frames with `answer(step, frame seq, cmd)`; returns
 /// when the episode's final status arrives or after 60 s.
-fn controller(instance: &str, mut answer: impl FnMut(u32, &mut ControllerPorts, Command)) -> Seen {
+fn controller(
+    instance: &str,
+    view: View,
+    mut answer: impl FnMut(u32, &mut ControllerPorts, Command),
+) -> Seen {
     let bus = Bus::new(&format!("test-ctrl-{}", std::process::id())).unwrap();
     let mut ports = bus.controller_ports(&ServiceNames::new(instance)).unwrap();
     let mut seen = Seen::default();
     let mut episode = 0;
     let start = Instant::now();
     while start.elapsed() < Duration::from_secs(60) {
-        heartbeat(&mut ports, episode);
+        heartbeat_as(&mut ports, episode, view);
         while let Some(t) = ports.tasks.receive() {
             episode = t.episode;
             seen.task_seed = t.seed;
             seen.target = t.target_pixels().to_vec();
-            heartbeat(&mut ports, episode);
+            heartbeat_as(&mut ports, episode, view);
         }
         while let Some(o) = ports.observations.receive() {
             assert_eq!(o.episode, episode);
@@ -115,13 +124,22 @@ fn run(
     cfg: ServeConfig,
     answer: impl FnMut(u32, &mut ControllerPorts, Command),
 ) -> (ServeSummary, Seen) {
+    run_as(cfg, View::Paper, answer)
+}
+
+/// [`run`] with a controller whose model sees `view`.
+fn run_as(
+    cfg: ServeConfig,
+    view: View,
+    answer: impl FnMut(u32, &mut ControllerPorts, Command),
+) -> (ServeSummary, Seen) {
     let instance = cfg.prefix.clone();
     let server = thread::spawn(move || {
         let served = serve(&cfg, &random_specs(cfg.scenario, SEED, 1), &mut ());
         assert!(served.error.is_none(), "{:?}", served.error);
         served.summary
     });
-    let seen = controller(&instance, answer);
+    let seen = controller(&instance, view, answer);
     (server.join().unwrap(), seen)
 }
 
@@ -244,6 +262,55 @@ fn realtime_a_late_answer_to_an_old_frame_does_not_restart_the_arm() {
 /// A run that ends on an error mid-episode (here the controller falls silent after five
 /// commands) still reports that episode, aborted with the steps it ran, and tells the
 /// controller it was aborted; the JSON report says the run is not complete and why.
+/// The robot builds its scene with the camera view the controller announces: the same
+/// episode's target differs between the two views, and the summary names the one served.
+#[test]
+fn the_scene_shows_the_view_the_controller_announces() {
+    let serve_as = |view: View| {
+        let instance = format!("hil_sim_test_view_{}_{}", view.name(), std::process::id());
+        run_as(
+            config(&instance, Mode::Lockstep, 3),
+            view,
+            |_, ports, cmd| send(ports, cmd),
+        )
+    };
+    let (paper, p) = serve_as(View::Paper);
+    let (close, w) = serve_as(View::Workspace);
+    assert_eq!((paper.view, close.view), (View::Paper, View::Workspace));
+    assert_eq!(p.task_seed, w.task_seed, "the same episode");
+    assert_ne!(p.target, w.target, "another picture of it");
+}
+
+/// A controller that changes its view mid-run (another model behind the same service) ends
+/// the run with an error that names both views, rather than frames the model was not trained
+/// on.
+#[test]
+fn a_controller_that_changes_its_view_ends_the_run() {
+    let instance = format!("hil_sim_test_view_change_{}", std::process::id());
+    let cfg = config(&instance, Mode::Lockstep, 20);
+    let server = thread::spawn(move || serve(&cfg, &random_specs(cfg.scenario, SEED, 1), &mut ()));
+    let bus = Bus::new(&format!("test-ctrl-view-{}", std::process::id())).unwrap();
+    let mut ports = bus.controller_ports(&ServiceNames::new(&instance)).unwrap();
+    let (mut view, start) = (View::Paper, Instant::now());
+    while !server.is_finished() && start.elapsed() < Duration::from_secs(60) {
+        heartbeat_as(&mut ports, 0, view);
+        if ports.tasks.receive().is_some() {
+            view = View::Workspace;
+        }
+        thread::sleep(Duration::from_millis(1));
+    }
+    let error = server
+        .join()
+        .unwrap()
+        .error
+        .expect("the change ends the run");
+    assert!(
+        error.to_string().contains("sees the workspace view")
+            && error.to_string().contains("renders the paper view"),
+        "{error}"
+    );
+}
+
 #[test]
 fn a_run_broken_off_mid_episode_reports_the_episode_aborted() {
     let instance = format!("hil_sim_test_broken_{}", std::process::id());

@@ -126,18 +126,28 @@ def as_roots(root) -> list[str]:
     return [os.fspath(root)] if isinstance(root, (str, os.PathLike)) else [os.fspath(r) for r in root]
 
 
+def view_of(meta: dict) -> str:
+    """The camera view a dataset's frames show (``hil_sim record --view``): ``meta.json``'s
+    ``view``, absent for the paper's camera."""
+    return meta.get("view", "paper")
+
+
 def load_metas(roots) -> list[dict]:
     """meta.json of each folder, checked to be recorded alike (scenario, resolution, episode
-    length), so that their episodes can train one network as one dataset."""
+    length, camera view), so that their episodes can train one network as one dataset."""
     roots = as_roots(roots)
     if not roots:
         raise ValueError("no dataset folder given")
     metas = [load_meta(r) for r in roots]
-    keys = ("scenario", "res", "steps")
+
+    def alike(m):
+        return {"scenario": m.get("scenario"), "res": m.get("res"), "steps": m.get("steps"),
+                "view": view_of(m)}
+
     for r, m in zip(roots[1:], metas[1:]):
-        if any(m.get(k) != metas[0].get(k) for k in keys):
-            raise ValueError(f"{r}/meta.json: {({k: m.get(k) for k in keys})} differs from "
-                             f"{roots[0]}/meta.json: {({k: metas[0].get(k) for k in keys})}; "
+        if alike(m) != alike(metas[0]):
+            raise ValueError(f"{r}/meta.json: {alike(m)} differs from "
+                             f"{roots[0]}/meta.json: {alike(metas[0])}; "
                              "only folders recorded alike train together")
     return metas
 

@@ -89,9 +89,11 @@ def random_inputs(net: GeecoNet, seed: int = 0, zero_state: bool = False):
     return xs
 
 
-def metadata(variant, res, k, lam, dataset, train_steps, commit, ema=0.0):
+def metadata(variant, res, k, lam, dataset, train_steps, commit, ema=0.0, view="paper"):
     """The ONNX metadata_props of an export; ``geeco.ema`` (the decay) only for a moving average
-    of the weights (``train --ema``), so that an averaged model is told from the raw one."""
+    of the weights (``train --ema``), so that an averaged model is told from the raw one;
+    ``geeco.view`` only for another camera view than the paper's (the daemon announces it, and
+    hil_sim renders it)."""
     meta = {
         "geeco.variant": variant,
         "geeco.res": str(int(res)),
@@ -104,6 +106,8 @@ def metadata(variant, res, k, lam, dataset, train_steps, commit, ema=0.0):
     }
     if ema:
         meta["geeco.ema"] = f"{float(ema):g}"
+    if view != "paper":
+        meta["geeco.view"] = str(view)
     return meta
 
 
@@ -285,7 +289,8 @@ def checkpoint_metadata(net: GeecoNet, ck: dict) -> dict:
     if commit == "unknown":
         commit = git_commit()
     return metadata(net.cfg.variant, net.cfg.res, net.cfg.k, cfg.get("lam", 0.0),
-                    cfg.get("dataset", "unknown"), ck.get("step", 0), commit, ck.get("ema", 0.0))
+                    cfg.get("dataset", "unknown"), ck.get("step", 0), commit, ck.get("ema", 0.0),
+                    cfg.get("view", "paper"))
 
 
 def main(argv=None):

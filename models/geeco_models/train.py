@@ -465,7 +465,7 @@ def main(argv=None):
         "lr_decay_from": args.lr_decay_from,
         "lr_final": args.lr_final if args.lr_decay_from is not None else None,
         "data": data_paths(args.data),
-        "scenario": meta.get("scenario"), "train_episodes": ds.n_episodes,
+        "scenario": meta.get("scenario"), "view": D.view_of(meta), "train_episodes": ds.n_episodes,
         "train_windows": len(ds), "val_episodes": vds.n_episodes if vds else 0,
         "skipped_episodes": [list(x) for x in ds.skipped + (vds.skipped if vds else [])],
         "unfinished_left_out": len(ds.unfinished) + (len(vds.unfinished) if vds else 0),

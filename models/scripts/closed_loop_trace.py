@@ -147,10 +147,13 @@ def main() -> None:
     a = p.parse_args()
     sess = ort.InferenceSession(a.onnx, providers=["CPUExecutionProvider"])
     res = int(sess.get_inputs()[0].shape[-1])
+    meta = sess.get_modelmeta().custom_metadata_map
     if a.deadband is None:
-        a.deadband = float(sess.get_modelmeta().custom_metadata_map.get("geeco.deadband", 0.0))
+        a.deadband = float(meta.get("geeco.deadband", 0.0))
+    # The camera view the model was trained on, as the daemon announces it to hil_sim.
     env = gymnasium.make(SCENARIO_IDS[a.scenario], res=res, max_steps=a.steps,
-                         max_episode_steps=a.steps, terminate_on_success=False)
+                         max_episode_steps=a.steps, terminate_on_success=False,
+                         view=meta.get("geeco.view", "paper"))
     saved = {}
     wins = 0
     held = []  # end distances of the failures that end held still

@@ -171,6 +171,21 @@ def test_folders_recorded_differently_do_not_train_together(dataset_dir, tmp_pat
         D.DemoDataset([dataset_dir, other], "train")
 
 
+def test_folders_of_two_camera_views_do_not_train_together(dataset_dir, tmp_path):
+    import shutil
+    other = str(tmp_path / "workspace")
+    shutil.copytree(dataset_dir, other)
+    with open(os.path.join(other, "meta.json")) as f:
+        meta = json.load(f)
+    meta["view"] = "workspace"
+    with open(os.path.join(other, "meta.json"), "w") as f:
+        json.dump(meta, f)
+    assert D.view_of(meta) == "workspace" and D.view_of(D.load_meta(dataset_dir)) == "paper"
+    with pytest.raises(ValueError, match=r"workspace/meta.json: .*'view': 'workspace'.* differs from "
+                                         r".*'view': 'paper'.*recorded alike"):
+        D.DemoDataset([dataset_dir, other], "train")
+
+
 def test_meta_without_an_episode_length_is_refused(tmp_path):
     from geeco_models import synth
     root = str(tmp_path / "nosteps")

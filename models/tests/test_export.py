@@ -74,6 +74,26 @@ def test_export_cli_from_training_run(dataset_dir, tmp_path):
     assert set(KEYS) <= set(md)
     assert md["geeco.variant"] == "geeco-d" and md["geeco.train_steps"] == "3"
     assert md["geeco.lambda"] == "0" and md["geeco.dataset"].startswith(os.path.basename(dataset_dir))
+    assert "geeco.view" not in md  # the paper's camera: the daemon's default
+
+
+def test_a_workspace_view_run_exports_its_view(dataset_dir, tmp_path):
+    import shutil
+    data = tmp_path / "workspace"
+    shutil.copytree(dataset_dir, data)
+    with open(data / "meta.json") as f:
+        meta = json.load(f)
+    meta["view"] = "workspace"
+    with open(data / "meta.json", "w") as f:
+        json.dump(meta, f)
+    run = tmp_path / "run"
+    train.main(["--data", str(data), "--variant", "geeco-f", "--res", "16", "--steps", "1",
+                "--out", str(run), "--width", "0.125", "--hidden", "16", "--batch", "2",
+                "--no-progress", "--val-every", "1"])
+    out = tmp_path / "m.onnx"
+    assert export_main(["--ckpt", str(run), "--out", str(out)]) == 0
+    md = {p.key: p.value for p in onnx.load(str(out)).metadata_props}
+    assert md["geeco.view"] == "workspace"
 
 
 def load_arr(a):

@@ -20,7 +20,7 @@ use hil_sim::eval::trials::{select, SplitChoice};
 use hil_sim::expert::Expert;
 use hil_sim::layout::EpisodeSpec;
 use hil_sim::metrics::MetricTracker;
-use hil_sim::scenario::{kit, Scenario, Skill};
+use hil_sim::scenario::{kit, Kit, Scenario, Skill};
 use hil_sim::server::target::target_image;
 use hil_sim::sim::{Sim, SimError};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
@@ -110,17 +110,24 @@ pub struct NativeEnv {
 
 #[pymethods]
 impl NativeEnv {
-    /// `scenario`: a hil_sim scenario name (`goal2cube2-pick`, ...); `res`: frame size in px.
+    /// `scenario`: a hil_sim scenario name (`goal2cube2-pick`, ...); `res`: frame size in px;
+    /// `view`: the camera view (`paper` or `workspace`).
     #[new]
-    fn new(scenario: &str, res: usize) -> PyResult<Self> {
+    #[pyo3(signature = (scenario, res, view = "paper"))]
+    fn new(scenario: &str, res: usize, view: &str) -> PyResult<Self> {
         let scenario = Scenario::from_name(scenario).ok_or_else(|| {
             PyValueError::new_err(
                 hil_sim::scenario::parse_scenario(scenario).expect_err("not a scenario name"),
             )
         })?;
+        let view = hil_sim::scenario::parse_view(view).map_err(PyValueError::new_err)?;
+        let scene = Kit {
+            view,
+            ..kit(scenario)
+        };
         // Built with the GIL held: the simulation and its GL context stay on this thread.
-        let sim = Sim::new(scenario).map_err(sim_err)?;
-        let side = Sim::new(scenario).map_err(sim_err)?;
+        let sim = Sim::with_kit(scenario, scene).map_err(sim_err)?;
+        let side = Sim::with_kit(scenario, scene).map_err(sim_err)?;
         let cam = Camera::new(&sim, res).map_err(sim_err)?;
         let core = Core {
             sim,
@@ -139,6 +146,12 @@ impl NativeEnv {
     #[getter]
     fn res(&self) -> usize {
         self.core.cam.res()
+    }
+
+    /// The camera view, `"paper"` or `"workspace"`.
+    #[getter]
+    fn view(&self) -> &'static str {
+        self.core.sim.kit().view.name()
     }
 
     /// `"pick_place"` or `"push"`.

@@ -80,6 +80,20 @@ def test_spaces_and_resolutions():
         gymnasium.make("geeco/Goal2Cube2Push-v0", res=100)
 
 
+def test_the_workspace_view_shows_the_same_episode_closer():
+    frames = {}
+    for view in ("paper", "workspace"):
+        env = gymnasium.make("geeco/Goal2Cube2Push-v0", res=64, view=view)
+        obs, info = env.reset(options={"split": "test", "dataset_seed": 7, "index": 0})
+        assert env.unwrapped.view == view
+        frames[view] = (obs["image"], obs["goal_image"], info["episode_seed"])
+        env.close()
+    (pi, pg, ps), (wi, wg, ws) = frames["paper"], frames["workspace"]
+    assert ps == ws and not np.array_equal(pi, wi) and not np.array_equal(pg, wg)
+    with pytest.raises(ValueError, match="unknown view 'zoom'; one of: paper, workspace"):
+        gymnasium.make("geeco/Goal2Cube2Push-v0", view="zoom")
+
+
 def test_gripper_mapping():
     g = geeco_gym.gripper_command
     assert [g(-1), g(-0.5), g(-0.49), g(0), g(0.49), g(0.5), g(1)] == [-1, -1, 0, 0, 0, 1, 1]

@@ -286,8 +286,13 @@ impl EvalReport {
             ),
             None => "model unknown (no daemon report)".into(),
         };
+        let view = self
+            .model
+            .as_ref()
+            .and_then(|m| m["view"].as_str())
+            .unwrap_or("paper");
         println!(
-            "{model}, {} px, on {}, {} split of seed {}: {} of {} trials x {} steps, {}, {} job{}",
+            "{model}, {} px ({view} view), on {}, {} split of seed {}: {} of {} trials x {} steps, {}, {} job{}",
             self.res,
             self.scenario,
             self.split.name(),

@@ -394,7 +394,11 @@ mod tests {
         // Relabelling (resync, then act) an expert built to hold: no "hold still" label.
         let mut relabelled = pushing(PushFinish::Hold);
         relabelled.resync(&t);
-        assert_eq!(relabelled.phase_name(), "push", "the push was under way: kept");
+        assert_eq!(
+            relabelled.phase_name(),
+            "push",
+            "the push was under way: kept"
+        );
         let a = relabelled.act(&t);
         assert_ne!(a.delta, [0.0; 3], "{a:?}");
         assert_eq!(relabelled.phase_name(), "retreat");

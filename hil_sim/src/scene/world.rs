@@ -2,7 +2,7 @@
 
 use super::v3;
 use crate::geometry::*;
-use crate::scenario::Kit;
+use crate::scenario::{Kit, View};
 
 /// Stripes of a striped back wall (BG:Prisma, and randomised recordings); [`crate::sim`] colours
 /// them.
@@ -68,10 +68,14 @@ pub fn bodies(kit: &Kit) -> String {
         })
         .collect();
     let [cx, cy, cz] = CAMERA_POS;
+    let fovy = match kit.view {
+        View::Paper => CAMERA_FOVY_DEG,
+        View::Workspace => WORKSPACE_CAMERA_FOVY_DEG,
+    };
     format!(
         r#"    <light name="spot" mode="fixed" directional="false" pos="2.7 -0.5 1.3" dir="-1.7 1.4 -1.2"
            diffuse="0.7 0.7 0.7" specular="0.3 0.3 0.3" cutoff="60" exponent="2" castshadow="false"/>
-    <camera name="external_camera_1" mode="fixed" pos="{cx} {cy} {cz}" euler="{cam_euler}" fovy="{CAMERA_FOVY_DEG}"/>
+    <camera name="external_camera_1" mode="fixed" pos="{cx} {cy} {cz}" euler="{cam_euler}" fovy="{fovy}"/>
     <geom name="floor" type="plane" size="6 6 2" pos="1 0.75 0" material="floor_mat"/>
 {back}
     <geom name="wall_left" type="box" size="{side_half_x} 0.01 {h}" pos="{side_cx} {y0} {h}" material="wall_mat" contype="0" conaffinity="0"/>

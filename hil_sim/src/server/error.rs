@@ -13,6 +13,15 @@ pub enum ServeError {
     Publish(geeco::ipc::PublishError),
     #[error("the controller runs at {controller} px, this robot renders {robot} px")]
     ControllerResolution { controller: usize, robot: usize },
+    #[error(
+        "the controller's model sees the {controller} view, this robot renders the {robot} view"
+    )]
+    ControllerView {
+        controller: geeco::msg::View,
+        robot: geeco::msg::View,
+    },
+    #[error("the controller announced camera view {found}, which this robot does not know (0 paper, 1 workspace)")]
+    UnknownView { found: u16 },
     #[error("interrupted (SIGINT or SIGTERM)")]
     Interrupted,
     #[error("no controller heartbeat on '{prefix}' within {ms} ms")]

@@ -43,7 +43,7 @@ use crate::control::{Action, CONTROL_DT};
 use crate::layout::{EpisodeSpec, TaskSpec};
 use crate::metrics::{EpisodeResult, MetricTracker, Report, Tally};
 use crate::rng::derive_seed;
-use crate::scenario::{Scenario, Skill};
+use crate::scenario::{kit, Kit, Scenario, Skill, View};
 use crate::sim::{Sim, Truth};
 use awake::AwakeClock;
 pub use error::ServeError;
@@ -106,6 +106,8 @@ pub struct StepView<'a> {
     pub step: u32,
     pub steps: u32,
     pub res: usize,
+    /// The camera view of the frames.
+    pub view: View,
     /// The frame sent for this step (res x res RGB, row 0 = top).
     pub rgb: &'a [u8],
     /// The joint angles sent with it.
@@ -166,6 +168,8 @@ pub struct ServeSummary {
     pub mode: Mode,
     /// The resolution served; 0 if the controller was never heard.
     pub res: usize,
+    /// The camera view served (the controller's model's).
+    pub view: View,
     pub steps: u32,
     pub episodes: Vec<ServedEpisode>,
     #[serde(skip)]
@@ -259,9 +263,10 @@ pub fn serve(cfg: &ServeConfig, specs: &[EpisodeSpec], observer: &mut dyn Observ
         scenario: cfg.scenario.name().into(),
         mode: cfg.mode,
         res: 0,
+        view: View::Paper,
         steps: cfg.steps,
         episodes: Vec::new(),
-        skill: crate::scenario::kit(cfg.scenario).skill,
+        skill: kit(cfg.scenario).skill,
     };
     let error = serve_into(cfg, specs, observer, &mut summary).err();
     Served { summary, error }
@@ -275,6 +280,7 @@ fn serve_into(
 ) -> Result<()> {
     let mut server = Server::connect(cfg, observer)?;
     summary.res = server.cam.res();
+    summary.view = server.sim.kit().view;
     let base = mono_ns();
     for (index, spec) in specs.iter().enumerate() {
         let episode = match server.episode(base + index as u64 + 1, index, spec, observer) {
@@ -297,6 +303,8 @@ struct Link {
     ports: RobotPorts,
     /// The resolution the robot renders, fixed by the config or by the first heartbeat.
     res: Option<usize>,
+    /// The camera view the robot renders, fixed by the first heartbeat.
+    view: Option<View>,
     heartbeat_timeout_ns: u64,
     /// The clock of the timeouts on the controller.
     clock: AwakeClock,
@@ -323,6 +331,18 @@ impl Link {
                         return Err(ServeError::ControllerResolution {
                             controller: s.res as usize,
                             robot: res,
+                        })
+                    }
+                    Some(_) => {}
+                }
+                let view =
+                    View::from_u16(s.view).ok_or(ServeError::UnknownView { found: s.view })?;
+                match self.view {
+                    None => self.view = Some(view),
+                    Some(robot) if robot != view => {
+                        return Err(ServeError::ControllerView {
+                            controller: view,
+                            robot,
                         })
                     }
                     Some(_) => {}
@@ -365,7 +385,7 @@ impl Link {
         let deadline = self.clock.now() + timeout.as_nanos() as u64;
         loop {
             self.watch(observer)?;
-            let heard = self.res.is_some() && self.acked.is_some();
+            let heard = self.res.is_some() && self.view.is_some() && self.acked.is_some();
             if heard && episode.is_none_or(|e| self.acked == Some(e)) {
                 return Ok(true);
             }
@@ -447,8 +467,8 @@ impl Progress {
 }
 
 impl Server {
-    /// Opens the ports, waits for the controller's first heartbeat, then builds the scene and
-    /// a renderer at the agreed resolution.
+    /// Opens the ports, waits for the controller's first heartbeat, then builds the scene with
+    /// the controller's camera view and a renderer at the agreed resolution.
     fn connect(cfg: &ServeConfig, observer: &mut dyn Observer) -> Result<Server> {
         let bus = Bus::new(&format!("hil_sim-{}", std::process::id()))?;
         let ports = bus.robot_ports(&ServiceNames::new(&cfg.prefix))?;
@@ -456,6 +476,7 @@ impl Server {
             bus,
             ports,
             res: cfg.res,
+            view: None,
             heartbeat_timeout_ns: cfg.heartbeat_timeout.as_nanos() as u64,
             clock: AwakeClock::new(),
             heard_ns: None,
@@ -477,8 +498,14 @@ impl Server {
         let res = link
             .res
             .expect("await_controller returns once a resolution is known");
-        let sim = Sim::new(cfg.scenario)?;
-        let side = Sim::new(cfg.scenario)?;
+        let scene = Kit {
+            view: link
+                .view
+                .expect("a heartbeat with a resolution names the view"),
+            ..kit(cfg.scenario)
+        };
+        let sim = Sim::with_kit(cfg.scenario, scene)?;
+        let side = Sim::with_kit(cfg.scenario, scene)?;
         let cam = Camera::new(&sim, res)?;
         Ok(Server {
             cfg: cfg.clone(),
@@ -672,6 +699,7 @@ impl Server {
                 step,
                 steps: cfg.steps,
                 res,
+                view: self.sim.kit().view,
                 rgb,
                 joints,
                 target: &target,

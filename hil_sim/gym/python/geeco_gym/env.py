@@ -81,6 +81,9 @@ class GeecoEnv(gymnasium.Env):
     ``episode_seed``, ``task_object``, ``task_goal``, ``split``, ``dataset_seed``, ``trial``,
     ``dataset_index``, ``layout_group`` (the last two ``None`` for split ``any``).
 
+    ``view``: the camera view, ``"paper"`` (the paper's camera) or ``"workspace"`` (the same
+    camera narrowed onto the spawn area; a model trained on it says so in ``geeco.view``).
+
     Which episode :meth:`reset` starts:
 
     - ``options={"split": "test", "dataset_seed": 7, "index": k}``: trial ``k`` (0-based) of
@@ -104,14 +107,16 @@ class GeecoEnv(gymnasium.Env):
         render_mode: str | None = None,
         max_steps: int = EVAL_STEPS,
         terminate_on_success: bool = True,
+        view: str = "paper",
     ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r} not in {self.metadata['render_modes']}")
         supported = _native.supported_res()
         if res not in supported:
             raise ValueError(f"res {res} not supported; one of {supported}")
-        self._native = _native.NativeEnv(scenario, int(res))
+        self._native = _native.NativeEnv(scenario, int(res), view)
         self.scenario = self._native.scenario
+        self.view = self._native.view
         self.skill = self._native.skill
         self.res = int(res)
         self.render_mode = render_mode
