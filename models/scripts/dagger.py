@@ -107,7 +107,8 @@ def iterate(a: argparse.Namespace) -> list[dict]:
     for i in range(1, a.iterations + 1):
         data = os.path.join(ROOT, "data", f"{name}-iter{i}")
         run([os.path.join(ROOT, "target", "release", "hil_sim"), "collect",
-             "--model", kept["onnx"], "--res", meta["geeco.res"], "--scenario", a.scenario,
+             "--model", kept["onnx"], "--res", meta["geeco.res"],
+             "--view", meta.get("geeco.view", "paper"), "--scenario", a.scenario,
              "--episodes", str(a.episodes), "--first", str((i - 1) * a.episodes),
              "--seed", str(a.seed), "--beta", str(betas[i - 1]), "--steps", str(steps),
              "--out", data])
