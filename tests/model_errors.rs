@@ -22,15 +22,25 @@ fn set_meta(m: &mut ModelProto, key: &str, value: &str) {
     });
 }
 
-fn load_broken(name: &str, m: &ModelProto) -> String {
+fn write_model(name: &str, m: &ModelProto) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("geeco-model-errors-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path: PathBuf = dir.join(format!("{name}.onnx"));
     std::fs::write(&path, m.encode_to_vec()).unwrap();
-    let err = Policy::load(&path)
+    path
+}
+
+fn load_broken(name: &str, m: &ModelProto) -> String {
+    let err = Policy::load(&write_model(name, m))
         .err()
         .unwrap_or_else(|| panic!("{name}: a broken model loaded"));
     err.to_string()
+}
+
+/// The committed tiny model as it is.
+fn plain() -> Policy {
+    Policy::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tiny_geeco-f.onnx"))
+        .unwrap()
 }
 
 fn assert_mentions(msg: &str, needles: &[&str]) {
@@ -68,14 +78,10 @@ fn a_deadband_outside_0_to_1_is_refused_and_one_inside_is_the_models() {
     }
     let mut m = tiny();
     set_meta(&mut m, "geeco.deadband", "0.03");
-    let dir = std::env::temp_dir().join(format!("geeco-model-deadband-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("deadband.onnx");
-    std::fs::write(&path, m.encode_to_vec()).unwrap();
+    let path = write_model("deadband_ok", &m);
     assert_eq!(Policy::load(&path).unwrap().meta().deadband, 0.03);
     // The committed model has none: off.
-    let plain = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tiny_geeco-f.onnx");
-    assert_eq!(Policy::load(&plain).unwrap().meta().deadband, 0.0);
+    assert_eq!(plain().meta().deadband, 0.0);
 }
 
 #[test]
@@ -88,14 +94,10 @@ fn an_unknown_view_is_refused_and_a_known_one_is_the_models() {
     );
     let mut m = tiny();
     set_meta(&mut m, "geeco.view", "workspace");
-    let dir = std::env::temp_dir().join(format!("geeco-model-view-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("view.onnx");
-    std::fs::write(&path, m.encode_to_vec()).unwrap();
+    let path = write_model("view_ok", &m);
     assert_eq!(Policy::load(&path).unwrap().view(), View::Workspace);
     // The committed model has none: the paper's camera.
-    let plain = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tiny_geeco-f.onnx");
-    assert_eq!(Policy::load(&plain).unwrap().view(), View::Paper);
+    assert_eq!(plain().view(), View::Paper);
 }
 
 #[test]
