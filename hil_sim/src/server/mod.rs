@@ -203,6 +203,7 @@ impl ServeSummary {
         let mut v = serde_json::to_value(report).expect("report serialises");
         v["mode"] = serde_json::json!(self.mode);
         v["res"] = serde_json::json!(self.res);
+        v["view"] = serde_json::json!(self.view);
         v["aborted"] = serde_json::json!(self.episodes.iter().filter(|e| e.aborted).count());
         v["episodes"] = serde_json::to_value(&self.episodes).expect("episodes serialise");
         v["requested"] = serde_json::json!(requested);
