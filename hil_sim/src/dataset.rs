@@ -297,12 +297,16 @@ impl Meta {
     }
 
     /// The metadata in `dir` if it describes the same dataset as `fresh` (a resume), `fresh` if
-    /// `dir` has none yet; any other dataset there is refused, naming both.
+    /// `dir` has none yet or an index without episodes (a run refused before its first one
+    /// leaves nothing to keep); any other dataset there is refused, naming both.
     pub fn resume_or(dir: &Path, fresh: Meta) -> Result<Meta, DatasetError> {
         if !dir.join(META_FILE).exists() {
             return Ok(fresh);
         }
         let found = Meta::load(dir)?;
+        if found.episodes.is_empty() {
+            return Ok(fresh);
+        }
         if found.identity() != fresh.identity() {
             return Err(DatasetError::Mismatch {
                 dir: dir.to_path_buf(),

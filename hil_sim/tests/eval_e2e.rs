@@ -609,6 +609,45 @@ fn collect_stores_on_policy_states_with_the_relabelling_experts_labels() {
     assert_nothing_left(&before);
 }
 
+/// `collect --view` names the folder's view; frames of another view (the daemon renders what
+/// its model announces) are refused with both views named, nothing is stored, and the same
+/// folder then takes a collection with the right view.
+#[test]
+fn collect_refuses_frames_of_another_view_and_stores_nothing() {
+    use hil_sim::dataset::verify;
+
+    let _turn = TURNS.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iceoryx_files();
+    let out = workdir("collect-view").join("onpolicy");
+    let collect = |view: &str| {
+        Command::new(hil_sim())
+            .current_dir(workspace())
+            .args(["collect", "--model", MODEL, "--scenario", "goal2cube2-push"])
+            .args(["--episodes", "1", "--beta", "0.5", "--view", view])
+            .arg("--out")
+            .arg(&out)
+            .arg("--geeco")
+            .arg(geeco())
+            .output()
+            .unwrap()
+    };
+    let wrong = collect("workspace");
+    let (stdout, stderr) = text(&wrong);
+    assert!(!wrong.status.success(), "{stdout}\n{stderr}");
+    assert!(
+        stderr.contains("64 px frames of the workspace view")
+            && stderr.contains("64 px frames of the paper view from the controller"),
+        "the error names both views:\n{stderr}"
+    );
+    assert!(verify(&out).unwrap().meta.episodes.is_empty());
+    let right = collect("paper");
+    let (stdout, stderr) = text(&right);
+    assert!(right.status.success(), "{stdout}\n{stderr}");
+    let v = verify(&out).unwrap();
+    assert_eq!((v.good.len(), v.bad.len(), v.meta.view), (1, 0, hil_sim::scenario::View::Paper));
+    assert_nothing_left(&before);
+}
+
 /// A daemon killed (SIGKILL) mid-run and restarted on the same prefix, against a live
 /// simulator in lockstep: the episode in progress is aborted after the command timeout, the
 /// new daemon opens the services again (the dead one's are cleaned up) and serves every later
