@@ -644,7 +644,10 @@ fn collect_refuses_frames_of_another_view_and_stores_nothing() {
     let (stdout, stderr) = text(&right);
     assert!(right.status.success(), "{stdout}\n{stderr}");
     let v = verify(&out).unwrap();
-    assert_eq!((v.good.len(), v.bad.len(), v.meta.view), (1, 0, hil_sim::scenario::View::Paper));
+    assert_eq!(
+        (v.good.len(), v.bad.len(), v.meta.view),
+        (1, 0, hil_sim::scenario::View::Paper)
+    );
     assert_nothing_left(&before);
 }
 

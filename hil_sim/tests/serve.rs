@@ -7,8 +7,9 @@ use std::time::{Duration, Instant};
 
 use geeco::ipc::{Bus, ControllerPorts, ServiceNames};
 use geeco::msg::{controller_state, episode_state, Command};
+use hil_sim::control::Action;
 use hil_sim::scenario::{Scenario, View};
-use hil_sim::server::{random_specs, serve, Mode, ServeConfig, ServeSummary};
+use hil_sim::server::{random_specs, serve, Mode, Observer, ServeConfig, ServeSummary};
 
 const RES: usize = 16;
 const SEED: u64 = 3;
@@ -133,14 +134,37 @@ fn run_as(
     view: View,
     answer: impl FnMut(u32, &mut ControllerPorts, Command),
 ) -> (ServeSummary, Seen) {
+    let (summary, seen, ()) = run_observed(cfg, view, (), answer);
+    (summary, seen)
+}
+
+/// [`run_as`] with `observer` watching the robot's side; it is handed back at the end.
+fn run_observed<O: Observer + Send + 'static>(
+    cfg: ServeConfig,
+    view: View,
+    mut observer: O,
+    answer: impl FnMut(u32, &mut ControllerPorts, Command),
+) -> (ServeSummary, Seen, O) {
     let instance = cfg.prefix.clone();
     let server = thread::spawn(move || {
-        let served = serve(&cfg, &random_specs(cfg.scenario, SEED, 1), &mut ());
+        let served = serve(&cfg, &random_specs(cfg.scenario, SEED, 1), &mut observer);
         assert!(served.error.is_none(), "{:?}", served.error);
-        served.summary
+        (served.summary, observer)
     });
     let seen = controller(&instance, view, answer);
-    (server.join().unwrap(), seen)
+    let (summary, observer) = server.join().unwrap();
+    (summary, seen, observer)
+}
+
+/// The action the robot applied at every step.
+#[derive(Default)]
+struct Applied(Vec<Action>);
+
+impl Observer for Applied {
+    fn execute(&mut self, commanded: Action) -> Action {
+        self.0.push(commanded);
+        commanded
+    }
 }
 
 #[test]
@@ -236,34 +260,35 @@ fn realtime_counts_missing_commands_and_stops_the_arm() {
 fn realtime_a_late_answer_to_an_old_frame_does_not_restart_the_arm() {
     let instance = format!("hil_sim_test_late_old_{}", std::process::id());
     let mut kept = None;
-    let (summary, _) = run(config(&instance, Mode::Realtime, 25), |step, ports, cmd| {
-        if step < 5 {
-            send(ports, cmd);
-            kept = Some(cmd);
-        }
-        // Eleven frames later, the answer to frame 5 arrives (a controller that stalled).
-        if step == 15 {
-            send(ports, kept.expect("frames 0-4 answered"));
-        }
-    });
+    let cfg = config(&instance, Mode::Realtime, 25);
+    let (summary, _, applied) =
+        run_observed(cfg, View::Paper, Applied::default(), |step, ports, cmd| {
+            if step < 5 {
+                send(ports, cmd);
+                kept = Some(cmd);
+            }
+            // Eleven frames later, the answer to frame 5 arrives (a controller that stalled).
+            if step == 15 {
+                send(ports, kept.expect("frames 0-4 answered"));
+            }
+        });
     let e = &summary.episodes[0];
     assert_eq!(e.steps_done, 25);
     assert!(e.late >= 1, "{e:?}");
-    // Frame 5 (step 4) is 100 ms (`stop_after`) old by step 6's deadline, so the robot holds
-    // its answer on step 5 alone and stops for every later missing step, the late one included.
-    // Before, the late answer restarted the hold there (measured: 3-4 held steps, against 1).
-    let held = e.missing - e.stopped_steps;
+    // Frame 5 (step 4) is far older than `stop_after` (100 ms) by the time its late answer
+    // comes, so from step 15 on the arm stands still. Before, the late answer restarted the
+    // hold there (measured: 3-4 steps moved again). Asserted per step rather than on the
+    // missing-step counts, which a loaded machine also moves by answering steps 0-4 late.
+    let moved_after: Vec<usize> = (15..applied.0.len())
+        .filter(|&t| applied.0[t].delta != [0.0; 3])
+        .collect();
+    assert_eq!(applied.0.len(), 25);
     assert!(
-        held <= 2,
-        "the late answer moved the arm again: {held} held steps, {e:?}"
+        moved_after.is_empty(),
+        "the late answer moved the arm again at steps {moved_after:?}, {e:?}"
     );
 }
 
-/// A run that ends on an error mid-episode (here the controller falls silent after five
-/// commands) still reports that episode, aborted with the steps it ran, and tells the
-/// controller it was aborted; the JSON report says the run is not complete and why.
-/// The robot builds its scene with the camera view the controller announces: the same
-/// episode's target differs between the two views, and the summary names the one served.
 #[test]
 fn the_scene_shows_the_view_the_controller_announces() {
     let serve_as = |view: View| {
@@ -311,6 +336,9 @@ fn a_controller_that_changes_its_view_ends_the_run() {
     );
 }
 
+/// A run that ends on an error mid-episode (here the controller falls silent after five
+/// commands) still reports that episode, aborted with the steps it ran, and tells the
+/// controller it was aborted; the JSON report says the run is not complete and why.
 #[test]
 fn a_run_broken_off_mid_episode_reports_the_episode_aborted() {
     let instance = format!("hil_sim_test_broken_{}", std::process::id());
