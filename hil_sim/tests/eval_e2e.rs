@@ -129,6 +129,20 @@ fn read_report(path: &Path) -> Value {
         .expect("report is JSON")
 }
 
+/// `hil_sim collect` with the tiny model, beta 0.5 and the dataset seed 7 into `out`.
+fn collect_with_tiny_model(out: &Path, args: &[&str]) -> Output {
+    Command::new(hil_sim())
+        .current_dir(workspace())
+        .args(["collect", "--model", MODEL, "--beta", "0.5", "--seed", "7"])
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .arg("--geeco")
+        .arg(geeco())
+        .output()
+        .unwrap()
+}
+
 fn text(out: &Output) -> (String, String) {
     (
         String::from_utf8_lossy(&out.stdout).into_owned(),
@@ -531,16 +545,10 @@ fn collect_stores_on_policy_states_with_the_relabelling_experts_labels() {
     let dir = workdir("collect");
     let out = dir.join("onpolicy");
     let collect = |episodes: &str| {
-        Command::new(hil_sim())
-            .current_dir(workspace())
-            .args(["collect", "--model", MODEL, "--scenario", "goal2cube2-pick"])
-            .args(["--episodes", episodes, "--beta", "0.5", "--seed", "7"])
-            .arg("--out")
-            .arg(&out)
-            .arg("--geeco")
-            .arg(geeco())
-            .output()
-            .unwrap()
+        collect_with_tiny_model(
+            &out,
+            &["--scenario", "goal2cube2-pick", "--episodes", episodes],
+        )
     };
     let first = collect("1");
     let (stdout, stderr) = text(&first);
@@ -620,16 +628,15 @@ fn collect_refuses_frames_of_another_view_and_stores_nothing() {
     let before = iceoryx_files();
     let out = workdir("collect-view").join("onpolicy");
     let collect = |view: &str| {
-        Command::new(hil_sim())
-            .current_dir(workspace())
-            .args(["collect", "--model", MODEL, "--scenario", "goal2cube2-push"])
-            .args(["--episodes", "1", "--beta", "0.5", "--view", view])
-            .arg("--out")
-            .arg(&out)
-            .arg("--geeco")
-            .arg(geeco())
-            .output()
-            .unwrap()
+        let args = [
+            "--scenario",
+            "goal2cube2-push",
+            "--episodes",
+            "1",
+            "--view",
+            view,
+        ];
+        collect_with_tiny_model(&out, &args)
     };
     let wrong = collect("workspace");
     let (stdout, stderr) = text(&wrong);
