@@ -163,10 +163,10 @@ impl Collector {
     /// was aborted.
     pub fn finish(&mut self, slot: &DatasetSlot, e: &ServedEpisode) -> Result<(), DatasetError> {
         if let Some((res, view)) = self.wrong_frames {
-            return Err(DatasetError::Mismatch {
+            return Err(DatasetError::WrongFrames {
                 dir: self.out.clone(),
                 expected: format!("{} px frames of the {} view", self.meta.res, self.meta.view),
-                found: format!("{res} px frames of the {view} view from the controller"),
+                served: format!("{res} px frames of the {view} view"),
             });
         }
         let Some(ep) = self.episode.take() else {

@@ -98,6 +98,17 @@ pub enum DatasetError {
         expected: String,
         found: String,
     },
+    /// The controller serves frames the collection was not opened for (its model's size or
+    /// view differs from `collect --res/--view`); nothing of the episode is stored.
+    #[error(
+        "{dir} collects {expected}, but the daemon's model asks for {served}: nothing stored; \
+         run again with the model's --res and --view"
+    )]
+    WrongFrames {
+        dir: PathBuf,
+        expected: String,
+        served: String,
+    },
 }
 
 /// `map_err` adapter for an I/O error on `path`.
@@ -645,5 +656,41 @@ mod tests {
             "res": 64, "steps": 100, "seed": 7, "episodes": []}"#;
         let parsed: Meta = serde_json::from_str(old).unwrap();
         assert_eq!(parsed, fresh);
+    }
+
+    /// A folder whose index lists no episode (a run refused before its first one) takes the
+    /// next run's request; one with an episode refuses any other request.
+    #[test]
+    fn an_index_without_episodes_takes_the_next_request_and_one_with_an_episode_does_not() {
+        let dir = std::env::temp_dir().join(format!("hil_sim_resume_or_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let request = |view| Meta {
+            view,
+            ..Meta::new("goal2cube2-push", 64, 100, 7, ActionNoise::NONE)
+        };
+        request(View::Workspace).store(&dir).unwrap();
+        let taken = Meta::resume_or(&dir, request(View::Paper)).unwrap();
+        assert_eq!(taken.view, View::Paper);
+
+        let mut one = taken;
+        one.episodes.push(EpisodeEntry {
+            index: 0,
+            file: episode_file(0),
+            seed: 1,
+            layout: 0,
+            task: TaskSpec { object: 0, goal: 0 },
+            split: Split::Train,
+            bytes: 0,
+            sha256: String::new(),
+            success: true,
+        });
+        one.store(&dir).unwrap();
+        let refused = Meta::resume_or(&dir, request(View::Workspace)).unwrap_err();
+        assert!(
+            matches!(refused, DatasetError::Mismatch { .. }),
+            "{refused}"
+        );
+        assert_eq!(Meta::resume_or(&dir, request(View::Paper)).unwrap(), one);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

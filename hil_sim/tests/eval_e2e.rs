@@ -642,8 +642,8 @@ fn collect_refuses_frames_of_another_view_and_stores_nothing() {
     let (stdout, stderr) = text(&wrong);
     assert!(!wrong.status.success(), "{stdout}\n{stderr}");
     assert!(
-        stderr.contains("64 px frames of the workspace view")
-            && stderr.contains("64 px frames of the paper view from the controller"),
+        stderr.contains("collects 64 px frames of the workspace view")
+            && stderr.contains("the daemon's model asks for 64 px frames of the paper view"),
         "the error names both views:\n{stderr}"
     );
     assert!(verify(&out).unwrap().meta.episodes.is_empty());

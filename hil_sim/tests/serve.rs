@@ -5,6 +5,7 @@
 use std::thread;
 use std::time::{Duration, Instant};
 
+use geeco::clock::mono_ns;
 use geeco::ipc::{Bus, ControllerPorts, ServiceNames};
 use geeco::msg::{controller_state, episode_state, Command};
 use hil_sim::control::Action;
@@ -259,36 +260,43 @@ fn realtime_counts_missing_commands_and_stops_the_arm() {
 #[test]
 fn realtime_a_late_answer_to_an_old_frame_does_not_restart_the_arm() {
     let instance = format!("hil_sim_test_late_old_{}", std::process::id());
-    let mut kept = None;
     let cfg = config(&instance, Mode::Realtime, 25);
+    let stale_ns = 2 * cfg.stop_after.as_nanos() as u64;
+    let (mut kept, mut late_sent_at) = (None::<Command>, None);
     let (summary, _, applied) =
         run_observed(cfg, View::Paper, Applied::default(), |step, ports, cmd| {
             if step < 5 {
                 send(ports, cmd);
                 kept = Some(cmd);
             }
-            // Eleven frames later, the answer to frame 5 arrives (a controller that stalled).
-            if step == 15 {
-                send(ports, kept.expect("frames 0-4 answered"));
+            // From step 15 on, once frame 5 is twice `stop_after` old (a loaded host may run
+            // missed ticks back to back), its answer arrives: a controller that stalled.
+            let old = kept.expect("frames 0-4 answered");
+            if step >= 15 && late_sent_at.is_none() && mono_ns() - old.obs_capture_ns > stale_ns {
+                send(ports, old);
+                late_sent_at = Some(step as usize);
             }
         });
     let e = &summary.episodes[0];
     assert_eq!(e.steps_done, 25);
+    let sent = late_sent_at.expect("the late answer was sent before the episode ended");
     assert!(e.late >= 1, "{e:?}");
-    // Frame 5 (step 4) is far older than `stop_after` (100 ms) by the time its late answer
-    // comes, so from step 15 on the arm stands still. Before, the late answer restarted the
-    // hold there (measured: 3-4 steps moved again). Asserted per step rather than on the
-    // missing-step counts, which a loaded machine also moves by answering steps 0-4 late.
-    let moved_after: Vec<usize> = (15..applied.0.len())
+    // The answered frame is older than `stop_after`, so from the step the answer comes on
+    // the arm stands still. Before, the late answer restarted the hold there (measured: 3-4
+    // steps moved again). Asserted per step rather than on the missing-step counts, which a
+    // loaded machine also moves by answering steps 0-4 late.
+    assert_eq!(applied.0.len(), 25);
+    let moved_after: Vec<usize> = (sent..applied.0.len())
         .filter(|&t| applied.0[t].delta != [0.0; 3])
         .collect();
-    assert_eq!(applied.0.len(), 25);
     assert!(
         moved_after.is_empty(),
-        "the late answer moved the arm again at steps {moved_after:?}, {e:?}"
+        "the late answer (sent at step {sent}) moved the arm again at steps {moved_after:?}, {e:?}"
     );
 }
 
+/// The robot builds its scene with the camera view the controller announces: the same
+/// episode's target differs between the two views, and the summary names the one served.
 #[test]
 fn the_scene_shows_the_view_the_controller_announces() {
     let serve_as = |view: View| {
