@@ -506,7 +506,9 @@ fn run(cli: Cli) -> Result<bool> {
                 stop_after_ms: STOP_AFTER_MS,
                 command_timeout_ms: COMMAND_TIMEOUT_MS,
                 heartbeat_timeout_ms: HEARTBEAT_TIMEOUT_MS,
+                resume: false,
                 shard: None,
+                resumed_from: None,
                 collect: Some((
                     Collect {
                         out,

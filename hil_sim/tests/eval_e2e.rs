@@ -7,7 +7,9 @@
 //!   naming the daemon, the finished trial is kept in a report marked `complete: false`, the
 //!   daemon is reaped;
 //! - the host paused (the eval and its daemon stopped together, longer than the heartbeat
-//!   timeout): the run goes on and completes, since a pause is not a hung controller.
+//!   timeout): the run goes on and completes, since a pause is not a hung controller;
+//! - `--resume`: a killed run goes on from its journal, and a run extended to more trials
+//!   reports what one run of them all does.
 //!
 //! Every run must leave `/dev/shm` and iceoryx2's `/tmp/iceoryx2` as it found them; the tests
 //! take turns (a lock) so that one test's live resources do not show up in another's check.
@@ -337,6 +339,130 @@ fn parallel_shards_merge_into_one_report() {
         );
     }
     assert!(stderr.contains("[shard 2/2]"), "{stderr}");
+    assert_nothing_left(&before);
+}
+
+/// The outcome of each trial of a report: what a resumed run must reproduce.
+fn outcomes(r: &Value) -> Vec<Value> {
+    r["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| {
+            let keys = [
+                "trial",
+                "dataset_index",
+                "seed",
+                "task",
+                "steps_done",
+                "result",
+            ];
+            Value::Object(
+                keys.iter()
+                    .map(|k| (k.to_string(), e[*k].clone()))
+                    .collect(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn an_evaluation_extended_with_resume_reports_what_one_run_of_all_its_trials_does() {
+    let _turn = TURNS.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iceoryx_files();
+    let dir = workdir("extend");
+    let (whole, extended) = (dir.join("whole.json"), dir.join("extended.json"));
+    let run = |report: &Path, trials, extra: &[&str]| {
+        let out = eval_cmd(report, trials, 5, extra).output().unwrap();
+        let (stdout, stderr) = text(&out);
+        assert!(out.status.success(), "{stdout}\n{stderr}");
+        (stdout, stderr)
+    };
+    run(&whole, 4, &[]);
+    run(&extended, 2, &[]);
+    // Two more trials, one per shard; the first two are not served again.
+    let (stdout, stderr) = run(&extended, 4, &["--resume", "--jobs", "2"]);
+    assert!(
+        stderr.contains("2 of 4 trials done, 2 to serve"),
+        "{stderr}"
+    );
+    assert!(
+        stdout.contains("2 of them finished by an earlier run"),
+        "{stdout}"
+    );
+    let (w, e) = (read_report(&whole), read_report(&extended));
+    // Every count and latency figure covers all four trials, as one run's would.
+    check_schema(&e, 4, 5);
+    assert_eq!(
+        (e["complete"].clone(), e["resumed_trials"].clone()),
+        (Value::Bool(true), 2.into())
+    );
+    assert_eq!(
+        outcomes(&e),
+        outcomes(&w),
+        "lockstep trials are deterministic"
+    );
+    for s in ["extended.shard-1-of-2.json", "extended.shard-2-of-2.json"] {
+        assert_eq!(read_report(&dir.join(s))["trials"], 1, "{s}");
+    }
+    // Without --resume, a run starts afresh.
+    let (_, stderr) = run(&extended, 1, &[]);
+    assert!(!stderr.contains("resuming"), "{stderr}");
+    assert_eq!(read_report(&extended)["resumed_trials"], 0);
+    assert_nothing_left(&before);
+}
+
+#[test]
+fn a_killed_run_keeps_its_finished_trials_in_its_journal_and_resumes_from_them() {
+    let _turn = TURNS.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iceoryx_files();
+    let (log, success, killed) = break_the_daemon("resume", libc::SIGKILL, &[]);
+    check_incomplete(&killed, &log, success);
+    let dir = std::env::temp_dir().join(format!("hil_sim-eval-resume-{}", std::process::id()));
+    let report = dir.join("eval.json");
+    // The report is written at a run's end, which a killed run never reaches: the journal,
+    // written as each trial ends, is what a resumed run goes on from.
+    std::fs::remove_file(&report).unwrap();
+    assert!(dir.join("eval.trials.jsonl").exists());
+    // Another model's journal is refused, naming it and what differs; nothing runs.
+    let other = model_with_metadata(&dir, "geeco.note", "another model");
+    let out = eval_cmd(
+        &report,
+        3,
+        120,
+        &["--resume", "--model", other.to_str().unwrap()],
+    )
+    .output()
+    .unwrap();
+    let (_, stderr) = text(&out);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("eval.trials.jsonl") && stderr.contains("model_sha256"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("started the geeco daemon"), "{stderr}");
+    let out = eval_cmd(&report, 3, 120, &["--resume"]).output().unwrap();
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    assert!(
+        stderr.contains("1 of 3 trials done, 2 to serve"),
+        "{stderr}"
+    );
+    let r = read_report(&report);
+    assert_eq!(
+        (
+            r["complete"].clone(),
+            r["trials"].clone(),
+            r["resumed_trials"].clone()
+        ),
+        (Value::Bool(true), 3.into(), 1.into())
+    );
+    assert_eq!(outcomes(&r)[0], outcomes(&killed)[0]);
+    // The killed daemon left no figures: ticks count the two trials served since.
+    assert_eq!(
+        (r["ticks"].clone(), r["frames"].clone()),
+        (240.into(), 360.into())
+    );
     assert_nothing_left(&before);
 }
 

@@ -1,8 +1,8 @@
 # Shared steps of the reproduction scripts beside this file; sourced, not run.
 #
 # Every step can be re-run: `hil_sim record` resumes a partly written dataset, `train --resume`
-# continues a run from its last.pt (or starts it), and a selection or evaluation whose output
-# exists is skipped. So a reproduction that is stopped (a session's end, Ctrl-C) goes on where
+# continues a run from its last.pt (or starts it), an evaluation goes on from its finished
+# trials (`eval --resume`), and a selection or evaluation whose output exists is skipped. So a reproduction that is stopped (a session's end, Ctrl-C) goes on where
 # it stopped when its script is started again. Data goes to data/, runs to runs/reproduce/,
 # nothing in models/ is overwritten. Run names are the script's own (f-pick-64-lowlr, ...: one
 # per stage of the chain, in order); the cards and RESULTS.md name the runs of the chain as it
@@ -73,12 +73,13 @@ select_model() {
 }
 
 # evaluate MODEL.onnx SCENARIO REPORT.json: the held-out test table, 200 trials, lockstep
+# (a stopped evaluation goes on from its finished trials)
 evaluate() {
     local model="$1" scenario="$2" report="$3"
     stage "evaluate $model on 200 held-out test tasks"
     if [ -f "$report" ]; then echo "evaluated before: $report"; return; fi
     "$HIL" eval --model "$model" --scenario "$scenario" --trials 200 --mode lockstep \
-        --split test --seed 7 --jobs 2 --report "$report"
+        --split test --seed 7 --jobs 2 --resume --report "$report"
 }
 
 # card MODEL.onnx RUN REPORT.json: the model card beside the model

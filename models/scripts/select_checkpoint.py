@@ -15,7 +15,9 @@ with the SHA-256 of the ONNX it scored. With ``--deadband U`` every candidate ru
 daemon's deadband U, and the copy at --out carries it as its own (``geeco.deadband``). Lockstep evaluation is deterministic on one host, so
 ``--reuse`` takes the score of a candidate whose ONNX bytes an earlier selection.json scored on
 the same split, seed, scenario and trial count, instead of running it again (say the warm-start
-model, scored when the previous stage was selected). Needs the release binaries (``cargo build --release -p geeco -p hil_sim``).
+model, scored when the previous stage was selected). A selection stopped in the middle of an
+evaluation goes on from its finished trials when run again (``hil_sim eval --resume``, from the
+journal the evaluation leaves beside its report). Needs the release binaries (``cargo build --release -p geeco -p hil_sim``).
 """
 
 from __future__ import annotations
@@ -108,6 +110,20 @@ def earlier_scores(selections: list[str], scenario: str, trials: int, seed: int,
     return found
 
 
+def resumable(report: str, digest: str, scenario: str, seed: int, deadband: float) -> bool:
+    """Whether a stopped evaluation of these ONNX bytes, with these settings, left a journal
+    beside ``report`` for ``hil_sim eval --resume`` to go on from (its first line names the run;
+    hil_sim checks the rest again and refuses another run's)."""
+    path = os.path.splitext(report)[0] + ".trials.jsonl"
+    try:
+        with open(path) as f:
+            run = json.loads(f.readline())["run"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    return (run.get("model_sha256"), run.get("scenario"), run.get("split"), run.get("seed"),
+            run.get("deadband")) == (digest, scenario, "val", seed, deadband)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--run", required=True, help="training run folder")
@@ -156,10 +172,12 @@ def main() -> None:
         else:
             held = f".deadband{a.deadband:g}" if a.deadband else ""
             report = os.path.join(a.run, "onnx", f"{name}.val{held}.json")
+            # A selection stopped mid-evaluation goes on from the trials it had finished.
+            resume = ["--resume"] if resumable(report, digest, a.scenario, a.seed, a.deadband) else []
             subprocess.run([hil_sim, "eval", "--model", onnx, "--scenario", a.scenario,
                             "--trials", str(a.trials), "--mode", "lockstep", "--split", "val",
                             "--seed", str(a.seed), "--jobs", str(a.jobs), "--deadband",
-                            str(a.deadband), "--report", report],
+                            str(a.deadband), "--report", report, *resume],
                            check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
             reused = {}
         r = json.load(open(report))

@@ -97,3 +97,23 @@ def test_an_unreadable_reuse_file_is_named(tmp_path):
     bad.write_text("{not json")
     with pytest.raises(SystemExit, match=f"--reuse {bad}: cannot read it"):
         select_checkpoint.earlier_scores([str(bad)], "goal2cube2-pick", 200, 7, 0.0)
+
+
+def journal(path, **over):
+    run = {"model_sha256": "ab" * 32, "scenario": "goal2cube2-push", "split": "val", "seed": 7,
+           "steps": 200, "mode": "lockstep", "deadband": 0.03, "config": "rt_config/lockstep.toml"}
+    run.update(over)
+    path.write_text(json.dumps({"run": run}) + "\n" + json.dumps({"trial": {"trial": 0}}) + "\n")
+
+
+def test_a_stopped_evaluation_of_the_same_bytes_and_settings_is_resumed(tmp_path):
+    report = str(tmp_path / "ema_last.val.deadband0.03.json")
+    ok = lambda: select_checkpoint.resumable(report, "ab" * 32, "goal2cube2-push", 7, 0.03)  # noqa: E731
+    assert not ok()  # no journal: a fresh run
+    journal(tmp_path / "ema_last.val.deadband0.03.trials.jsonl")
+    assert ok()
+    for over in ({"model_sha256": "cd" * 32}, {"seed": 8}, {"deadband": 0.0}, {"split": "test"}):
+        journal(tmp_path / "ema_last.val.deadband0.03.trials.jsonl", **over)
+        assert not ok(), over
+    (tmp_path / "ema_last.val.deadband0.03.trials.jsonl").write_text("not json\n")
+    assert not ok()

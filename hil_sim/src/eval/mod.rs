@@ -6,11 +6,13 @@
 //! | [`trials`] | which episodes are served (the dataset's test split), and shards of them |
 //! | [`daemon`] | child processes: the daemon, shard copies of `hil_sim` |
 //! | [`orchestrate`] | one shard end to end (daemon, serving, failure handling), and `--jobs` |
+//! | [`journal`] | each finished trial on disk as it ends, and `--resume` |
 //! | [`report`] | the JSON report, merging shards, the printed table |
 //! | [`video`], [`chart`] | episode GIFs and the latency histogram PNG (drawn with plotters) |
 
 pub mod chart;
 pub mod daemon;
+pub mod journal;
 pub mod orchestrate;
 pub mod report;
 pub mod trials;
@@ -94,9 +96,19 @@ pub struct EvalArgs {
     /// A daemon heartbeat silence this long ends the run (the daemon beats every 200 ms).
     #[arg(long, default_value_t = HEARTBEAT_TIMEOUT_MS)]
     pub heartbeat_timeout_ms: u64,
+    /// Go on from where an earlier run with this --report stopped: the trials its journal
+    /// (REPORT.trials.jsonl, written as each trial ends) holds are not served again, and the
+    /// report counts them with the new ones. The journal must be of the same model file,
+    /// scenario, split, seed, steps, mode, deadband and config; --trials may be larger (an
+    /// evaluation of 200 trials extended to 1000). Without --resume a run starts afresh.
+    #[arg(long)]
+    pub resume: bool,
     /// Internal: run only shard I of J (1-based) of the trials, as `--jobs` does.
     #[arg(long, hide = true, value_parser = parse_shard)]
     pub shard: Option<Shard>,
+    /// Internal, with --shard: the journal of the trials done, which the shards leave out.
+    #[arg(long, hide = true)]
+    pub resumed_from: Option<PathBuf>,
     /// Set by `hil_sim collect`: record the served states into an on-policy dataset, for a
     /// model at this resolution.
     #[arg(skip)]
@@ -178,6 +190,8 @@ pub enum EvalError {
         program: PathBuf,
         source: std::io::Error,
     },
+    #[error("journal {path}: {reason}")]
+    Journal { path: PathBuf, reason: String },
     #[error("cannot write the report {path}: {source}")]
     Report {
         path: PathBuf,
@@ -198,13 +212,33 @@ pub fn run(args: &EvalArgs) -> Result<EvalReport, EvalError> {
         })?;
     }
     let trials = trials::select(args.scenario, args.split, args.seed, args.trials);
-    let report = match args.shard {
-        Some(shard) => orchestrate::run_shard(args, shard, shard.take(trials))?,
-        None if args.jobs > 1 => orchestrate::run_parallel(args)?,
-        None => {
-            let all = Shard { index: 0, count: 1 };
-            orchestrate::run_shard(args, all, trials)?
+    // A collection keeps its own record of what is done (its dataset); an evaluation keeps a
+    // journal.
+    let key = match args.collect {
+        None => Some(journal::RunKey::of(args)?),
+        Some(_) => None,
+    };
+    let report = match (args.shard, &key) {
+        (Some(shard), key) => {
+            let done = match (&args.resumed_from, key) {
+                (Some(path), Some(k)) => journal::read(path, k)?.done(),
+                _ => Default::default(),
+            };
+            let left = trials
+                .into_iter()
+                .filter(|t| !done.contains(&t.index))
+                .collect();
+            let journal = key
+                .as_ref()
+                .map(|k| journal::Journal::beside(&args.report, k))
+                .transpose()?;
+            orchestrate::run_shard(args, shard, shard.take(left), journal)?
         }
+        (None, None) => {
+            let all = Shard { index: 0, count: 1 };
+            orchestrate::run_shard(args, all, trials, None)?
+        }
+        (None, Some(key)) => orchestrate::run_journaled(args, key, trials)?,
     };
     let text = serde_json::to_string_pretty(&report).map_err(|source| EvalError::Report {
         path: args.report.clone(),

@@ -15,6 +15,7 @@ use std::time::Duration;
 use geeco::ipc::Bus;
 
 use super::daemon::{spawn_daemon, ChildProc, DaemonFiles};
+use super::journal::{self, Journal, RunKey};
 use super::report::{DaemonStats, EvalEpisode, EvalReport};
 use super::trials::{Shard, Trial};
 use super::video::Clip;
@@ -51,6 +52,8 @@ struct Watch<'a> {
     clip: Option<Clip>,
     /// `hil_sim collect`: records every served state with the expert's label.
     collector: Option<Collector>,
+    /// `hil_sim eval`: every finished trial, as it ends.
+    journal: Option<Journal>,
 }
 
 impl Watch<'_> {
@@ -109,6 +112,13 @@ impl Observer for Watch<'_> {
             e.loop_ms_max,
         );
         self.write_clip()?;
+        if let Some(j) = &mut self.journal {
+            if let Err(err) = j.trial(&EvalEpisode::of(&self.trials[index], e.clone())) {
+                // The run goes on: its report, written at the end, keeps every trial.
+                log::error!("{}: {err}; no more trials are journaled, so this run cannot be resumed if it is stopped", self.label);
+                self.journal = None;
+            }
+        }
         if let (Some(c), Some(slot)) = (&mut self.collector, &self.trials[index].slot) {
             c.finish(slot, e).map_err(ServeError::Collect)?;
         }
@@ -189,11 +199,13 @@ fn clean_shared_memory() {
     }
 }
 
-/// Runs `trials` (this shard's) against a daemon of its own and returns the shard's report.
+/// Runs `trials` (this shard's) against a daemon of its own and returns the shard's report;
+/// each finished trial and the daemon's figures go to `journal` too.
 pub fn run_shard(
     args: &EvalArgs,
     shard: Shard,
     trials: Vec<Trial>,
+    journal: Option<Journal>,
 ) -> Result<EvalReport, EvalError> {
     let label = label(shard);
     let files = DaemonFiles::beside(&args.report);
@@ -260,12 +272,14 @@ pub fn run_shard(
         skill: kit(args.scenario).skill,
         clip: None,
         collector,
+        journal,
     };
     let served = serve(&cfg, &specs, &mut watch);
     // A run that broke off mid-trial still shows what happened up to there.
     if let Err(e) = watch.write_clip() {
         log::error!("{label}: {e}");
     }
+    let mut journal = watch.journal.take();
     let mut failure = served.error.map(|e| {
         explain(
             &e,
@@ -278,7 +292,12 @@ pub fn run_shard(
     });
     let (status, killed) = daemon.stop();
     let stats = match DaemonStats::read(&files.report) {
-        Ok(s) => Some(s),
+        Ok(s) => {
+            if let Some(Err(err)) = journal.as_mut().map(|j| j.daemon(&s)) {
+                log::error!("{label}: {err}");
+            }
+            Some(s)
+        }
         Err(reason) => {
             failure.get_or_insert_with(|| {
                 let how = if killed { "had to be killed, " } else { "" };
@@ -299,12 +318,7 @@ pub fn run_shard(
         .episodes
         .into_iter()
         .zip(&trials)
-        .map(|(served, t)| EvalEpisode {
-            trial: t.index,
-            dataset_index: t.slot.map(|s| s.index),
-            layout_group: t.slot.map(|s| s.group),
-            served,
-        })
+        .map(|(served, t)| EvalEpisode::of(t, served))
         .collect();
     Ok(EvalReport::new(
         args, requested, res, episodes, stats, failure,
@@ -316,14 +330,18 @@ fn shard_report(report: &Path, shard: Shard) -> PathBuf {
     report.with_extension(format!("shard-{}-of-{}.json", shard.index + 1, shard.count))
 }
 
-/// Runs `args.jobs` shards as child processes of this executable (the same arguments plus
-/// `--shard I/J` and a shard report path) and merges their reports.
-pub fn run_parallel(args: &EvalArgs) -> Result<EvalReport, EvalError> {
+/// Runs `jobs` shards as child processes of this executable (the same arguments plus
+/// `--shard I/J`, a shard report path and, resuming, the journal of the trials done) and
+/// returns their reports, and what went wrong with shards that left none.
+pub fn run_parallel(
+    args: &EvalArgs,
+    jobs: u32,
+    resumed_from: Option<&Path>,
+) -> Result<(Vec<EvalReport>, Vec<String>), EvalError> {
     if args.mode == Mode::Realtime {
         log::info!(
-            "hil_sim eval: {} realtime shards share this machine's cores (and the config's CPU pin); \
-             their latency figures include that contention",
-            args.jobs
+            "hil_sim eval: {jobs} realtime shards share this machine's cores (and the config's CPU pin); \
+             their latency figures include that contention"
         );
     }
     let exe = std::env::current_exe().map_err(|source| EvalError::Io {
@@ -333,11 +351,8 @@ pub fn run_parallel(args: &EvalArgs) -> Result<EvalReport, EvalError> {
     // This process's own arguments (`eval ...`); later flags override earlier ones.
     let own: Vec<std::ffi::OsString> = std::env::args_os().skip(1).collect();
     let mut children = Vec::new();
-    for index in 0..args.jobs {
-        let shard = Shard {
-            index,
-            count: args.jobs,
-        };
+    for index in 0..jobs {
+        let shard = Shard { index, count: jobs };
         let path = shard_report(&args.report, shard);
         let _ = std::fs::remove_file(&path);
         let mut cmd = Command::new(&exe);
@@ -348,6 +363,11 @@ pub fn run_parallel(args: &EvalArgs) -> Result<EvalReport, EvalError> {
             .arg("1")
             .arg("--report")
             .arg(&path)
+            .args(
+                resumed_from
+                    .iter()
+                    .flat_map(|p| [std::ffi::OsStr::new("--resumed-from"), p.as_os_str()]),
+            )
             .stdin(Stdio::null())
             .stdout(Stdio::null());
         let child = ChildProc::spawn(cmd, &format!("shard {shard}"), &exe)?;
@@ -374,5 +394,48 @@ pub fn run_parallel(args: &EvalArgs) -> Result<EvalReport, EvalError> {
     }
     // SAFETY: restoring the disposition saved above.
     unsafe { libc::signal(libc::SIGINT, previous) };
-    Ok(EvalReport::merge(args, parts, failures))
+    Ok((parts, failures))
+}
+
+/// Runs the evaluation `args` describes, journaled under `key`: with `--resume`, only the
+/// trials no journal of the run holds, on at most `--jobs` shards, and reports them with the
+/// journaled ones.
+pub fn run_journaled(
+    args: &EvalArgs,
+    key: &RunKey,
+    trials: Vec<Trial>,
+) -> Result<EvalReport, EvalError> {
+    let resumed = journal::prepare(&args.report, key, args.resume)?;
+    let done = resumed.done();
+    let left: Vec<Trial> = trials
+        .into_iter()
+        .filter(|t| !done.contains(&t.index))
+        .collect();
+    let resumed_trials = done.iter().filter(|&&t| t < args.trials).count() as u32;
+    if args.resume {
+        log::info!(
+            "hil_sim eval: resuming {}: {resumed_trials} of {} trials done, {} to serve",
+            journal::path_of(&args.report).display(),
+            args.trials,
+            left.len()
+        );
+    }
+    // No more shards than trials left to serve.
+    let jobs = args.jobs.min(left.len() as u32);
+    let (mut parts, failures) = if left.is_empty() {
+        (Vec::new(), Vec::new())
+    } else if jobs > 1 {
+        let from = journal::path_of(&args.report);
+        run_parallel(args, jobs, args.resume.then_some(from.as_path()))?
+    } else {
+        let all = Shard { index: 0, count: 1 };
+        let own = Journal::beside(&args.report, key)?;
+        (vec![run_shard(args, all, left, Some(own))?], Vec::new())
+    };
+    if resumed_trials > 0 {
+        parts.push(resumed.into_report(args));
+    }
+    let mut report = EvalReport::merge(args, parts, failures);
+    report.resumed_trials = resumed_trials;
+    Ok(report)
 }

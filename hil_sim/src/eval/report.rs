@@ -9,7 +9,7 @@ use std::path::Path;
 use geeco::deadline::Histogram;
 use serde::{Deserialize, Serialize};
 
-use super::trials::SplitChoice;
+use super::trials::{SplitChoice, Trial};
 use super::EvalArgs;
 use crate::metrics::{paper_metrics, Rate, Tally};
 use crate::scenario::{kit, Scenario};
@@ -23,7 +23,7 @@ pub const VERSION: u32 = 1;
 pub use geeco::deadline::Summary as Latency;
 
 /// What `eval` takes from a daemon's latency report (`geeco::daemon::LatencyReport`).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DaemonStats {
     /// The model's metadata as the daemon loaded it.
     pub model: serde_json::Value,
@@ -139,6 +139,17 @@ pub struct EvalEpisode {
     pub served: ServedEpisode,
 }
 
+impl EvalEpisode {
+    pub fn of(trial: &Trial, served: ServedEpisode) -> Self {
+        Self {
+            trial: trial.index,
+            dataset_index: trial.slot.map(|s| s.index),
+            layout_group: trial.slot.map(|s| s.group),
+            served,
+        }
+    }
+}
+
 /// The report `eval` writes (see hil_sim/README.md for every key).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct EvalReport {
@@ -180,6 +191,10 @@ pub struct EvalReport {
     pub stopped_steps: u64,
     /// Every requested trial finished and nothing failed.
     pub complete: bool,
+    /// Of `trials`, those an earlier run had finished (`--resume`, from its journal). The
+    /// latency figures and `ticks` include theirs where that run's daemon stopped normally.
+    #[serde(default)]
+    pub resumed_trials: u32,
     /// What ended the run early, if anything.
     pub failure: Option<String>,
     /// The daemon's latency buckets (lower edge ms, count), pooled over shards.
@@ -238,6 +253,7 @@ impl EvalReport {
             rejected_commands: sum(|e| e.rejected),
             stopped_steps: sum(|e| e.stopped_steps),
             complete: failure.is_none() && tally.trials == requested,
+            resumed_trials: 0,
             failure,
             latency_histogram: daemon.map(|d| d.latency_histogram).unwrap_or_default(),
             episodes,
@@ -325,8 +341,12 @@ impl EvalReport {
         } else {
             println!("{head}\n|{}\n{row}", "---------------|".repeat(columns));
             println!(
-                "(%, ± half the 95 % Wilson interval, over {} trials)",
-                self.trials
+                "(%, ± half the 95 % Wilson interval, over {} trials{})",
+                self.trials,
+                match self.resumed_trials {
+                    0 => String::new(),
+                    n => format!(", {n} of them finished by an earlier run (--resume)"),
+                }
             );
         }
         match (&self.latency_ms, self.ticks, self.deadline_misses) {

@@ -94,12 +94,14 @@ pub struct Shard {
 }
 
 impl Shard {
-    /// The trials this shard runs: every `count`-th, so that shards get equal shares and the
-    /// first trials (the ones filmed) run at once, one per shard.
+    /// The trials this shard runs: every `count`-th of the list, so that shards get equal
+    /// shares and the first trials (the ones filmed) run at once, one per shard.
     pub fn take(self, trials: Vec<Trial>) -> Vec<Trial> {
         trials
             .into_iter()
-            .filter(|t| t.index % self.count == self.index)
+            .enumerate()
+            .filter(|(k, _)| *k as u32 % self.count == self.index)
+            .map(|(_, t)| t)
             .collect()
     }
 }
@@ -161,6 +163,19 @@ mod tests {
             (vec![0, 3, 6], vec![1, 4], vec![2, 5])
         );
         assert_eq!(parse_shard("2/3"), Ok(Shard { index: 1, count: 3 }));
+        // Resumed, a shard takes every count-th trial of those left, not of all.
+        let left: Vec<Trial> = trials
+            .into_iter()
+            .filter(|t| [1, 4, 5].contains(&t.index))
+            .collect();
+        let take = |i| {
+            Shard { index: i, count: 2 }
+                .take(left.clone())
+                .iter()
+                .map(|t| t.index)
+                .collect::<Vec<_>>()
+        };
+        assert_eq!((take(0), take(1)), (vec![1, 5], vec![4]));
         assert!(parse_shard("0/3").is_err() && parse_shard("4/3").is_err());
         assert!(parse_shard("x").is_err());
     }
