@@ -77,13 +77,16 @@ fn workdir(name: &str) -> PathBuf {
 
 /// iceoryx2's files: shared memory and its node and service records. Their names are hashes,
 /// not the run's prefix, so the check sees every iceoryx2 process on the machine: another
-/// `hil_sim eval` or daemon started while these tests run shows up as "left behind".
+/// `hil_sim eval` or daemon started while these tests run shows up as "left behind". Left out:
+/// iceoryx2's one machine-wide `*.global_mgmt` segment, which the first node on a machine
+/// creates and every later one shares (on a fresh machine, the first test would count it).
 fn iceoryx_files() -> BTreeSet<PathBuf> {
     let mut found = BTreeSet::new();
     for dir in ["/dev/shm", "/tmp/iceoryx2/nodes", "/tmp/iceoryx2/services"] {
         for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
             let name = entry.file_name().to_string_lossy().to_string();
-            if dir != "/dev/shm" || name.starts_with("iox2_") {
+            let ours = name.starts_with("iox2_") && !name.ends_with(".global_mgmt");
+            if dir != "/dev/shm" || ours {
                 found.insert(entry.path());
             }
         }
