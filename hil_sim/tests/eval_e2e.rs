@@ -8,8 +8,8 @@
 //!   daemon is reaped;
 //! - the host paused (the eval and its daemon stopped together, longer than the heartbeat
 //!   timeout): the run goes on and completes, since a pause is not a hung controller;
-//! - `--resume`: a killed run goes on from its journal, and a run extended to more trials
-//!   reports what one run of them all does.
+//! - `--resume`: a run whose whole process group was SIGKILLed goes on from its journals, and
+//!   a run extended to more trials reports what one run of them all does.
 //!
 //! Every run must leave `/dev/shm` and iceoryx2's `/tmp/iceoryx2` as it found them; the tests
 //! take turns (a lock) so that one test's live resources do not show up in another's check.
@@ -417,22 +417,46 @@ fn an_evaluation_extended_with_resume_reports_what_one_run_of_all_its_trials_doe
 
 #[test]
 fn a_killed_run_keeps_its_finished_trials_in_its_journal_and_resumes_from_them() {
+    use std::os::unix::process::CommandExt;
+
     let _turn = TURNS.lock().unwrap_or_else(|e| e.into_inner());
     let before = iceoryx_files();
-    let (log, success, killed) = break_the_daemon("resume", libc::SIGKILL, &[]);
-    check_incomplete(&killed, &log, success);
-    let dir = std::env::temp_dir().join(format!("hil_sim-eval-resume-{}", std::process::id()));
+    let dir = workdir("resume");
     let report = dir.join("eval.json");
-    // The report is written at a run's end, which a killed run never reaches: the journal,
-    // written as each trial ends, is what a resumed run goes on from.
-    std::fs::remove_file(&report).unwrap();
-    assert!(dir.join("eval.trials.jsonl").exists());
+    // Two shards; once a trial has finished, the whole process group (eval, its shards, their
+    // daemons) is SIGKILLed, as a session's end does: nothing ends normally, no report is
+    // written, and only the journals, written as each trial ends, keep what was done.
+    let mut child = eval_cmd(&report, 4, 60, &["--jobs", "2"])
+        .process_group(0)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pgid = child.id() as i32;
+    for line in BufReader::new(child.stderr.take().unwrap()).lines() {
+        if line.unwrap().contains("/4: reach") {
+            // SAFETY: signalling the process group this test started.
+            assert_eq!(unsafe { libc::kill(-pgid, libc::SIGKILL) }, 0);
+            break;
+        }
+    }
+    child.wait().unwrap();
+    let start = Instant::now();
+    // SAFETY: probing the process group this test started.
+    while unsafe { libc::kill(-pgid, 0) } == 0 {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "the group did not die"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(!report.exists());
     // Another model's journal is refused, naming it and what differs; nothing runs.
     let other = model_with_metadata(&dir, "geeco.note", "another model");
     let out = eval_cmd(
         &report,
-        3,
-        120,
+        4,
+        60,
         &["--resume", "--model", other.to_str().unwrap()],
     )
     .output()
@@ -440,32 +464,37 @@ fn a_killed_run_keeps_its_finished_trials_in_its_journal_and_resumes_from_them()
     let (_, stderr) = text(&out);
     assert!(!out.status.success(), "{stderr}");
     assert!(
-        stderr.contains("eval.trials.jsonl") && stderr.contains("model_sha256"),
+        stderr.contains(".trials.jsonl") && stderr.contains("model_sha256"),
         "{stderr}"
     );
     assert!(!stderr.contains("started the geeco daemon"), "{stderr}");
-    let out = eval_cmd(&report, 3, 120, &["--resume"]).output().unwrap();
+    let out = eval_cmd(&report, 4, 60, &["--resume", "--jobs", "2"])
+        .output()
+        .unwrap();
     let (stdout, stderr) = text(&out);
     assert!(out.status.success(), "{stdout}\n{stderr}");
+    let r = read_report(&report);
+    let resumed = r["resumed_trials"].as_u64().unwrap();
+    assert!((1..4).contains(&resumed), "{stderr}");
     assert!(
-        stderr.contains("1 of 3 trials done, 2 to serve"),
+        stderr.contains(&format!(
+            "{resumed} of 4 trials done, {} to serve",
+            4 - resumed
+        )),
         "{stderr}"
     );
-    let r = read_report(&report);
     assert_eq!(
-        (
-            r["complete"].clone(),
-            r["trials"].clone(),
-            r["resumed_trials"].clone()
-        ),
-        (Value::Bool(true), 3.into(), 1.into())
+        (r["complete"].clone(), r["trials"].clone()),
+        (Value::Bool(true), 4.into())
     );
-    assert_eq!(outcomes(&r)[0], outcomes(&killed)[0]);
-    // The killed daemon left no figures: ticks count the two trials served since.
-    assert_eq!(
-        (r["ticks"].clone(), r["frames"].clone()),
-        (240.into(), 360.into())
-    );
+    // The same trials as one run that nobody stopped.
+    let whole = dir.join("whole.json");
+    let out = eval_cmd(&whole, 4, 60, &[]).output().unwrap();
+    assert!(out.status.success());
+    assert_eq!(outcomes(&r), outcomes(&read_report(&whole)));
+    // The killed daemons left no figures: ticks count the trials served since.
+    assert_eq!(r["ticks"], (4 - resumed) * 60);
+    assert_eq!(r["frames"], 240);
     assert_nothing_left(&before);
 }
 

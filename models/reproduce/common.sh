@@ -1,8 +1,9 @@
 # Shared steps of the reproduction scripts beside this file; sourced, not run.
 #
-# Every step can be re-run: `hil_sim record` resumes a partly written dataset, `train --resume`
-# continues a run from its last.pt (or starts it), an evaluation goes on from its finished
-# trials (`eval --resume`), and a selection or evaluation whose output exists is skipped. So a reproduction that is stopped (a session's end, Ctrl-C) goes on where
+# Every step can be re-run: `hil_sim record` resumes a partly written dataset, `train
+# --resume` continues a run from its last.pt (or starts it), an evaluation goes on from its
+# finished trials (`eval --resume`), and a selection or evaluation whose output exists is
+# skipped. So a reproduction that is stopped (a session's end, Ctrl-C) goes on where
 # it stopped when its script is started again. Data goes to data/, runs to runs/reproduce/,
 # nothing in models/ is overwritten. Run names are the script's own (f-pick-64-lowlr, ...: one
 # per stage of the chain, in order); the cards and RESULTS.md name the runs of the chain as it

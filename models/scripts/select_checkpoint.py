@@ -184,7 +184,8 @@ def main() -> None:
         if not r.get("complete"):
             sys.exit(f"select_checkpoint: the evaluation of {ck} did not complete: {r.get('failure')}")
         rates = {m: r["metrics"][m]["rate"] for m in ORDER[skill]}
-        step = int(r["model"].get("train_steps", -1))
+        # A report resumed wholly from a journal whose daemons were killed has no model metadata.
+        step = int((r.get("model") or {}).get("train_steps", -1))
         results.append({"checkpoint": ck, "step": step, "onnx": onnx, "sha256": digest,
                         "report": report, **rates, **reused})
         print(f"{name:>12} (step {step:>6}): " + ", ".join(

@@ -100,8 +100,10 @@ def test_an_unreadable_reuse_file_is_named(tmp_path):
 
 
 def journal(path, **over):
-    run = {"model_sha256": "ab" * 32, "scenario": "goal2cube2-push", "split": "val", "seed": 7,
-           "steps": 200, "mode": "lockstep", "deadband": 0.03, "config": "rt_config/lockstep.toml"}
+    # The first line of the journal hil_sim eval writes from a run's start (with --jobs too).
+    run = {"journal": 1, "model_sha256": "ab" * 32, "scenario": "goal2cube2-push", "split": "val",
+           "seed": 7, "steps": 200, "mode": "lockstep", "deadband": 0.03, "config_sha256": "cd" * 32,
+           "stop_after_ms": 400}
     run.update(over)
     path.write_text(json.dumps({"run": run}) + "\n" + json.dumps({"trial": {"trial": 0}}) + "\n")
 

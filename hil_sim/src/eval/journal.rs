@@ -6,9 +6,12 @@
 //! holds and reports them all, so a 1000-trial evaluation survives being stopped, and one of
 //! 200 can be extended to 1000.
 //!
-//! The first line names the run ([`RunKey`]: the model file's SHA-256 and every setting that
-//! decides a trial's outcome); a journal of another run is refused, never mixed in. A last line
-//! cut off by a kill is dropped with a warning; a bad line elsewhere is an error.
+//! The first line names the run ([`RunKey`]: the model file's and the daemon config's SHA-256
+//! and every setting that decides a trial's outcome); a journal of another run is refused,
+//! never mixed in. The binaries are not in the key: resume with the build that started the
+//! run. A last line cut off by a kill is dropped with a warning; a bad line elsewhere is an
+//! error. A process holds an exclusive `flock` on the journal it writes, so a run cannot
+//! resume from journals that a run still going (or still shutting down) writes.
 
 use std::collections::BTreeSet;
 use std::io::Write;
@@ -26,6 +29,8 @@ use crate::server::Mode;
 /// under the same settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunKey {
+    /// [`JOURNAL_VERSION`]: journals of another format are refused.
+    pub journal: u32,
     pub model_sha256: String,
     pub scenario: String,
     pub split: SplitChoice,
@@ -34,24 +39,35 @@ pub struct RunKey {
     pub mode: Mode,
     /// `--deadband`, if given (else the config's or the model's, fixed by the two files).
     pub deadband: Option<f32>,
-    pub config: PathBuf,
+    pub config_sha256: String,
+    /// realtime: `--stop-after-ms`.
+    pub stop_after_ms: u64,
 }
+
+/// The journal format; it changes when a line or a key changes meaning.
+pub const JOURNAL_VERSION: u32 = 1;
 
 impl RunKey {
     pub fn of(args: &EvalArgs) -> Result<Self, EvalError> {
-        let bytes = std::fs::read(&args.model).map_err(|source| EvalError::Io {
-            path: args.model.clone(),
-            source,
-        })?;
+        let sha = |path: &Path| {
+            std::fs::read(path)
+                .map(|bytes| sha256_hex(&bytes))
+                .map_err(|source| EvalError::Io {
+                    path: path.to_path_buf(),
+                    source,
+                })
+        };
         Ok(Self {
-            model_sha256: sha256_hex(&bytes),
+            journal: JOURNAL_VERSION,
+            model_sha256: sha(&args.model)?,
             scenario: args.scenario.name().into(),
             split: args.split,
             seed: args.seed,
             steps: args.steps,
             mode: args.mode,
             deadband: args.deadband,
-            config: args.config_path(),
+            config_sha256: sha(&args.config_path())?,
+            stop_after_ms: args.stop_after_ms,
         })
     }
 
@@ -118,26 +134,43 @@ fn all_of(report: &Path) -> Vec<PathBuf> {
         .collect()
 }
 
-/// Appends a run's finished trials as they end.
+/// Opens `path` (created if missing) and takes an exclusive lock on it, which is held while
+/// the file stays open; refused if another process holds it.
+fn open_locked(path: &Path) -> Result<std::fs::File, EvalError> {
+    use std::os::fd::AsRawFd;
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .map_err(|source| EvalError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+    // SAFETY: flock on a descriptor this function owns.
+    if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+        return Err(EvalError::Journal {
+            path: path.to_path_buf(),
+            reason: "another hil_sim eval is writing it (still running, or still stopping \
+                     its daemon); wait for it to end"
+                .into(),
+        });
+    }
+    Ok(file)
+}
+
+/// Appends a run's finished trials as they end; holds the file's lock while it lives.
+#[derive(Debug)]
 pub struct Journal {
     file: std::fs::File,
     path: PathBuf,
 }
 
 impl Journal {
-    /// Opens `path` for appending, writing the run's key first if the file is new (a resumed
-    /// run appends to the journal [`resume`] left, whose key matched).
+    /// Opens `path` for appending, writing the run's key first if the file is new or empty (a
+    /// resumed run appends to the journal [`prepare`] left, whose key matched).
     pub fn open(path: &Path, key: &RunKey) -> Result<Self, EvalError> {
-        let io = |source| EvalError::Io {
-            path: path.to_path_buf(),
-            source,
-        };
-        let fresh = !path.exists();
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(path)
-            .map_err(io)?;
+        let file = open_locked(path)?;
+        let fresh = file.metadata().map(|m| m.len() == 0).unwrap_or(true);
         let mut journal = Self {
             file,
             path: path.to_path_buf(),
@@ -185,6 +218,21 @@ pub struct Resumed {
 }
 
 impl Resumed {
+    /// The trials among the first `trials`. The daemons' figures are kept only if every
+    /// journaled trial is among them: they cannot be split by trial.
+    pub fn within(mut self, trials: u32) -> Self {
+        let all = self.episodes.len();
+        self.episodes.retain(|e| e.trial < trials);
+        if self.episodes.len() < all {
+            log::warn!(
+                "hil_sim eval: the journal holds trials past --trials {trials}; its daemons' \
+                 latency figures, which count them, are left out of the report"
+            );
+            self.daemons.clear();
+        }
+        self
+    }
+
     /// Trials that need not run again (an aborted trial runs again).
     pub fn done(&self) -> BTreeSet<u32> {
         self.episodes
@@ -194,18 +242,14 @@ impl Resumed {
             .collect()
     }
 
-    /// The resumed trials (those of the first `args.trials`) as one part of the run's report.
+    /// The resumed trials as one part of the run's report.
     pub fn into_report(self, args: &EvalArgs) -> EvalReport {
         let res = self
             .daemons
             .first()
             .and_then(|d| d.model["res"].as_u64())
             .unwrap_or(0) as usize;
-        let episodes: Vec<EvalEpisode> = self
-            .episodes
-            .into_iter()
-            .filter(|e| e.trial < args.trials)
-            .collect();
+        let episodes = self.episodes;
         let n = episodes.len() as u32;
         EvalReport::new(
             args,
@@ -259,26 +303,20 @@ pub fn read(path: &Path, key: &RunKey) -> Result<Resumed, EvalError> {
     Ok(resumed)
 }
 
-/// Before a run with `report` starts: with `resume`, gathers every journal it left (its own
-/// and its shards') into its own journal, which the new trials are appended to; without,
-/// removes them, so that the run starts afresh. Returns what was resumed.
-pub fn prepare(report: &Path, key: &RunKey, resume: bool) -> Result<Resumed, EvalError> {
+/// Before a run with `report` starts: locks every journal a run with `report` left (its own
+/// and its shards'), refused if a process still writes one; with `resume`, gathers their
+/// trials into the run's own journal, without, starts that journal afresh; removes the
+/// shards' journals. Returns the own journal (keyed and locked while the run goes on) and
+/// what was resumed.
+pub fn prepare(report: &Path, key: &RunKey, resume: bool) -> Result<(Journal, Resumed), EvalError> {
     let found = all_of(report);
-    let remove = |p: &Path| {
-        std::fs::remove_file(p).map_err(|source| EvalError::Io {
-            path: p.to_path_buf(),
-            source,
-        })
-    };
-    if !resume {
-        for p in &found {
-            remove(p)?;
-        }
-        return Ok(Resumed::default());
-    }
+    let held = found
+        .iter()
+        .map(|p| open_locked(p))
+        .collect::<Result<Vec<_>, _>>()?;
     let mut resumed = Resumed::default();
     let mut seen = BTreeSet::new();
-    for p in &found {
+    for p in found.iter().filter(|_| resume) {
         let part = read(p, key)?;
         // A trial finished twice (aborted once, say) counts once: the finished one.
         for e in part.episodes {
@@ -306,9 +344,13 @@ pub fn prepare(report: &Path, key: &RunKey, resume: bool) -> Result<Resumed, Eva
         source,
     })?;
     for p in found.iter().filter(|p| **p != own) {
-        remove(p)?;
+        std::fs::remove_file(p).map_err(|source| EvalError::Io {
+            path: p.to_path_buf(),
+            source,
+        })?;
     }
-    Ok(resumed)
+    drop(held);
+    Ok((Journal::open(&own, key)?, resumed))
 }
 
 #[cfg(test)]
@@ -318,6 +360,7 @@ mod tests {
 
     fn key() -> RunKey {
         RunKey {
+            journal: JOURNAL_VERSION,
             model_sha256: "ab".into(),
             scenario: "goal2cube2-push".into(),
             split: SplitChoice::Val,
@@ -325,7 +368,8 @@ mod tests {
             steps: 200,
             mode: Mode::Lockstep,
             deadband: None,
-            config: "rt_config/lockstep.toml".into(),
+            config_sha256: "cd".into(),
+            stop_after_ms: 400,
         }
     }
 
@@ -417,12 +461,25 @@ mod tests {
         }
         // A journal of another report in the same folder is not this run's.
         Journal::open(&path_of(&d.join("other.json")), &key()).unwrap();
-        let r = prepare(&report, &key(), true).unwrap();
+        let (own, r) = prepare(&report, &key(), true).unwrap();
         assert_eq!(r.done(), BTreeSet::from([0, 1, 2]));
         assert_eq!(all_of(&report), vec![path_of(&report)], "gathered into one");
         assert_eq!(read(&path_of(&report), &key()).unwrap().done(), r.done());
-        assert!(prepare(&report, &key(), false).unwrap().episodes.is_empty());
-        assert!(all_of(&report).is_empty());
+        // While the run holds its journal, no other run may take it.
+        let e = prepare(&report, &key(), true).unwrap_err().to_string();
+        assert!(e.contains("another hil_sim eval is writing it"), "{e}");
+        drop(own);
+        // Afresh: the own journal holds the key alone, the shards' are gone.
+        let (_own, r) = prepare(&report, &key(), false).unwrap();
+        assert!(r.episodes.is_empty());
+        assert_eq!(all_of(&report), vec![path_of(&report)]);
+        assert!(read(&path_of(&report), &key()).unwrap().episodes.is_empty());
         assert!(path_of(&d.join("other.json")).exists());
+        // Trials past --trials are left out, and with them the daemons' figures.
+        let r = Resumed {
+            episodes: vec![episode(0, false), episode(5, false)],
+            daemons: vec![],
+        };
+        assert_eq!(r.within(3).done(), BTreeSet::from([0]));
     }
 }

@@ -99,14 +99,15 @@ pub struct EvalArgs {
     /// Go on from where an earlier run with this --report stopped: the trials its journal
     /// (REPORT.trials.jsonl, written as each trial ends) holds are not served again, and the
     /// report counts them with the new ones. The journal must be of the same model file,
-    /// scenario, split, seed, steps, mode, deadband and config; --trials may be larger (an
-    /// evaluation of 200 trials extended to 1000). Without --resume a run starts afresh.
+    /// config file, scenario, split, seed, steps, mode, --deadband and --stop-after-ms;
+    /// --trials may be larger (an evaluation of 200 trials extended to 1000). Without
+    /// --resume a run starts afresh.
     #[arg(long)]
     pub resume: bool,
     /// Internal: run only shard I of J (1-based) of the trials, as `--jobs` does.
     #[arg(long, hide = true, value_parser = parse_shard)]
     pub shard: Option<Shard>,
-    /// Internal, with --shard: the journal of the trials done, which the shards leave out.
+    /// Internal, with --shard: the journal of the trials done, which the shard leaves out.
     #[arg(long, hide = true)]
     pub resumed_from: Option<PathBuf>,
     /// Set by `hil_sim collect`: record the served states into an on-policy dataset, for a
@@ -224,10 +225,7 @@ pub fn run(args: &EvalArgs) -> Result<EvalReport, EvalError> {
                 (Some(path), Some(k)) => journal::read(path, k)?.done(),
                 _ => Default::default(),
             };
-            let left = trials
-                .into_iter()
-                .filter(|t| !done.contains(&t.index))
-                .collect();
+            let left = trials::without(trials, &done);
             let journal = key
                 .as_ref()
                 .map(|k| journal::Journal::beside(&args.report, k))

@@ -95,6 +95,14 @@ impl Observer for Watch<'_> {
         } else {
             "place"
         };
+        // On disk before the log says the trial is done.
+        if let Some(j) = &mut self.journal {
+            if let Err(err) = j.trial(&EvalEpisode::of(&self.trials[index], e.clone())) {
+                // The run goes on: its report, written at the end, keeps every trial.
+                log::error!("{}: {err}; no more trials are journaled, so this run cannot be resumed if it is stopped", self.label);
+                self.journal = None;
+            }
+        }
         log::info!(
             "{}: trial {}/{}: reach {} pick {} {goal} {}{} | {} steps, late {} missing {} rejected {} | loop {:.2} ms mean, {:.2} max",
             self.label,
@@ -112,13 +120,6 @@ impl Observer for Watch<'_> {
             e.loop_ms_max,
         );
         self.write_clip()?;
-        if let Some(j) = &mut self.journal {
-            if let Err(err) = j.trial(&EvalEpisode::of(&self.trials[index], e.clone())) {
-                // The run goes on: its report, written at the end, keeps every trial.
-                log::error!("{}: {err}; no more trials are journaled, so this run cannot be resumed if it is stopped", self.label);
-                self.journal = None;
-            }
-        }
         if let (Some(c), Some(slot)) = (&mut self.collector, &self.trials[index].slot) {
             c.finish(slot, e).map_err(ServeError::Collect)?;
         }
@@ -331,12 +332,12 @@ fn shard_report(report: &Path, shard: Shard) -> PathBuf {
 }
 
 /// Runs `jobs` shards as child processes of this executable (the same arguments plus
-/// `--shard I/J`, a shard report path and, resuming, the journal of the trials done) and
+/// `--shard I/J`, a shard report path and the journal of the trials done) and
 /// returns their reports, and what went wrong with shards that left none.
 pub fn run_parallel(
     args: &EvalArgs,
     jobs: u32,
-    resumed_from: Option<&Path>,
+    resumed_from: &Path,
 ) -> Result<(Vec<EvalReport>, Vec<String>), EvalError> {
     if args.mode == Mode::Realtime {
         log::info!(
@@ -363,11 +364,8 @@ pub fn run_parallel(
             .arg("1")
             .arg("--report")
             .arg(&path)
-            .args(
-                resumed_from
-                    .iter()
-                    .flat_map(|p| [std::ffi::OsStr::new("--resumed-from"), p.as_os_str()]),
-            )
+            .arg("--resumed-from")
+            .arg(resumed_from)
             .stdin(Stdio::null())
             .stdout(Stdio::null());
         let child = ChildProc::spawn(cmd, &format!("shard {shard}"), &exe)?;
@@ -405,13 +403,10 @@ pub fn run_journaled(
     key: &RunKey,
     trials: Vec<Trial>,
 ) -> Result<EvalReport, EvalError> {
-    let resumed = journal::prepare(&args.report, key, args.resume)?;
-    let done = resumed.done();
-    let left: Vec<Trial> = trials
-        .into_iter()
-        .filter(|t| !done.contains(&t.index))
-        .collect();
-    let resumed_trials = done.iter().filter(|&&t| t < args.trials).count() as u32;
+    let (own, resumed) = journal::prepare(&args.report, key, args.resume)?;
+    let resumed = resumed.within(args.trials);
+    let left = super::trials::without(trials, &resumed.done());
+    let resumed_trials = resumed.episodes.len() as u32;
     if args.resume {
         log::info!(
             "hil_sim eval: resuming {}: {resumed_trials} of {} trials done, {} to serve",
@@ -425,11 +420,14 @@ pub fn run_journaled(
     let (mut parts, failures) = if left.is_empty() {
         (Vec::new(), Vec::new())
     } else if jobs > 1 {
+        // The shards leave out the trials of the own journal, which this process holds (and
+        // so keeps from another run) until they end.
         let from = journal::path_of(&args.report);
-        run_parallel(args, jobs, args.resume.then_some(from.as_path()))?
+        let parts = run_parallel(args, jobs, &from)?;
+        drop(own);
+        parts
     } else {
         let all = Shard { index: 0, count: 1 };
-        let own = Journal::beside(&args.report, key)?;
         (vec![run_shard(args, all, left, Some(own))?], Vec::new())
     };
     if resumed_trials > 0 {

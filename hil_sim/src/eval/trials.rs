@@ -85,6 +85,14 @@ pub fn select(scenario: Scenario, split: SplitChoice, seed: u64, count: u32) -> 
     }
 }
 
+/// `trials` without those in `done` (finished by an earlier run, `eval --resume`).
+pub fn without(trials: Vec<Trial>, done: &std::collections::BTreeSet<u32>) -> Vec<Trial> {
+    trials
+        .into_iter()
+        .filter(|t| !done.contains(&t.index))
+        .collect()
+}
+
 /// One of `count` parallel parts of a run (`--shard i/J`, 1-based on the command line).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Shard {
